@@ -1,0 +1,1 @@
+"""One module per ``python -m bench`` command (see :mod:`bench.cli`)."""
