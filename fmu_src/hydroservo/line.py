@@ -8,8 +8,8 @@ and a laminar resistance R, the last one discharging into the chamber:
     p_j'   = beta_e/Vn * (q_{j-1} - q_j)
     q_j'   = (p_j - p_{j+1} - R*q_j)/L,   p_N = chamber pressure.
 
-The valve sees p_0 and the pressure transducers sit at the valve manifold
-(p_0).  The lines hold ``line_frac`` of V10/V20, so at low frequency the
+The valve sees p_0; the pressure transducers sit at the cylinder ports
+(the chamber pressures).  The lines hold ``line_frac`` of V10/V20, so at low frequency the
 total volume is the nominal one.  L is set so that the first standing-wave
 mode at mid-stroke lies at ``line_f`` (about c/(4*length) for a line feeding
 a large chamber; it rises towards the cap end as the chamber shrinks), and

@@ -239,9 +239,12 @@ def advance(y, mode, u, P, Ts, n_sub, w, ynew):
 
 @kernel
 def sensor_pressures(y, P):
-    """Pressures at the transducers: the chambers, or the valve-end line nodes."""
-    if P[LINE_F] > 0.0:
-        return y[LINE1], y[LINE2]
+    """Pressures at the transducers, which sit at the cylinder ports (chambers).
+
+    (With lines, transducers at the valve manifold would see the first line
+    node, whose small volume makes the force loop of eq. (10) unstable at
+    500 Hz; the paper's rig was stable, so its transducers were at the ports.)
+    """
     return y[P1], y[P2]
 
 
