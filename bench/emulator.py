@@ -128,12 +128,12 @@ class Sensors:
 def parse_effects(text):
     """``NAME[=k=v,...][,NAME...]`` -> {name: {param: value}} (defaults filled).
 
-    Example: ``valve_dynamics=fn=80,zeta=0.6,leakage``.
+    Example: ``valve_dynamics=fn=80,zeta=0.6,leakage``; ``none`` or "" for no effect.
     """
     effects = {}
     current = None
     for token in (t.strip() for t in (text or "").split(",")):
-        if not token:
+        if not token or token == "none":
             continue
         head, _, rest = token.partition("=")
         if head in EFFECTS:

@@ -21,7 +21,8 @@ SCENARIO_FILE = Path(__file__).with_name("scenarios.toml")
 CONTROLLERS = {"nonlinear": ctl.POSITION, "force": ctl.FORCE, "p": ctl.P_LAW, "pd": ctl.PD_LAW}
 FRICTION = {"none": ctl.G_NONE, "coulomb": ctl.G_COULOMB, "table": ctl.G_TABLE}
 _KEYS = {"description", "trajectory", "x0", "amp", "freq", "f0", "famp", "ffreq", "moves",
-         "u_off", "u_amp", "u_f0", "u_f1", "u_T", "controller", "friction", "duration", "gains"}
+         "u_off", "u_amp", "u_f0", "u_f1", "u_T", "u_prbs", "u_prbs_dt", "controller",
+         "friction", "duration", "gains"}
 _GAINS = {"kF", "kp", "kv", "kP", "kV", "obs_f"}
 #: P and PD gains used when a scenario does not set them (see README).
 LINEAR_DEFAULTS = {"p": {"kP": 25.0, "kV": 0.0}, "pd": {"kP": 25.0, "kV": 0.6}}
@@ -57,7 +58,8 @@ class Scenario:
         else:
             Pt = traj.moves(self.x0, [tuple(m) for m in s.get("moves", [])])
         return traj.with_command(Pt, s.get("u_off", 0.0), s.get("u_amp", 0.0),
-                                 s.get("u_f0", 0.0), s.get("u_f1", 0.0), s.get("u_T", 0.0))
+                                 s.get("u_f0", 0.0), s.get("u_f1", 0.0), s.get("u_T", 0.0),
+                                 s.get("u_prbs", 0.0), s.get("u_prbs_dt", 0.0))
 
     def controller_settings(self, controller=None, friction=None):
         """Settings for hydroservo.controller.controller_vector."""

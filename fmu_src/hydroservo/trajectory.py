@@ -11,7 +11,9 @@ Kinds (``Pt[KIND]``):
 
 Any kind may add a valve-command signal u_ref for open-loop and
 identification runs (section V.A): u_ref = u_off + u_amp*sin(phi(t)), a
-linear chirp from u_f0 to u_f1 Hz over u_T seconds (then held at u_f1).  The
+linear chirp from u_f0 to u_f1 Hz over u_T seconds (then held at u_f1), plus
+a pseudo-random binary signal +-u_prbs switching every u_prbs_dt seconds
+(a hash of the interval index, so any tool gets the same sequence).  The
 P law adds u_ref to its output; with kP = 0 that is a pure open-loop test.
 
 Outputs: x_ref, v_ref, a_ref, j_ref (m, m/s, m/s^2, m/s^3), F_ref, F_ref_dot
@@ -25,8 +27,9 @@ import numpy as np
 from .jit import kernel
 
 SINE, STEPS, FORCE_SINE = 0, 1, 2
-KIND, X0, AMP, FREQ, F0, FAMP, FFREQ, N_MOVES, U_OFF, U_AMP, U_F0, U_F1, U_T = range(13)
-MOVES = 13
+(KIND, X0, AMP, FREQ, F0, FAMP, FFREQ, N_MOVES, U_OFF, U_AMP, U_F0, U_F1, U_T,
+ U_PRBS, U_PRBS_DT) = range(15)
+MOVES = 15
 #: Names of the trajectory outputs, in order.
 OUTPUTS = ("x_ref", "v_ref", "a_ref", "j_ref", "F_ref", "F_ref_dot", "u_ref")
 N_OUT = len(OUTPUTS)
@@ -49,6 +52,16 @@ def smooth_step(tau):
     dds = t2 * (420.0 - 1680.0 * tau + 2100.0 * t2 - 840.0 * t3)
     ddds = tau * (840.0 - 5040.0 * tau + 8400.0 * t2 - 4200.0 * t3)
     return s, ds, dds, ddds
+
+
+@kernel
+def prbs(index):
+    """+1 or -1 for an interval index: bit 0 of an integer hash (splitmix-like, 32 bit)."""
+    h = (index * 2654435761 + 40503) & 0xFFFFFFFF
+    h = ((h ^ (h >> 16)) * 0x45D9F3B) & 0xFFFFFFFF
+    h = ((h ^ (h >> 16)) * 0x45D9F3B) & 0xFFFFFFFF
+    h = h ^ (h >> 16)
+    return 1.0 if (h & 1) == 1 else -1.0
 
 
 @kernel
@@ -100,6 +113,8 @@ def evaluate(t, Pt, out):
         else:
             phase = f0 * T + 0.5 * (f1 - f0) * T + f1 * (t - T) if T > 0.0 else f0 * t
         uref += Pt[U_AMP] * math.sin(2.0 * math.pi * phase)
+    if Pt[U_PRBS] != 0.0 and Pt[U_PRBS_DT] > 0.0:
+        uref += Pt[U_PRBS] * prbs(int(math.floor(t / Pt[U_PRBS_DT] + 1e-9)))
     out[6] = uref
 
 
@@ -130,10 +145,11 @@ def moves(x0, move_list):
     return Pt
 
 
-def with_command(Pt, u_off=0.0, u_amp=0.0, f0=0.0, f1=0.0, T=0.0):
-    """Pt with a valve-command chirp u_ref added (see module docstring)."""
+def with_command(Pt, u_off=0.0, u_amp=0.0, f0=0.0, f1=0.0, T=0.0, prbs_amp=0.0, prbs_dt=0.0):
+    """Pt with a valve-command chirp and PRBS u_ref added (see module docstring)."""
     Pt = np.array(Pt, dtype=float)
     Pt[U_OFF], Pt[U_AMP], Pt[U_F0], Pt[U_F1], Pt[U_T] = u_off, u_amp, f0, f1, T
+    Pt[U_PRBS], Pt[U_PRBS_DT] = prbs_amp, prbs_dt
     return Pt
 
 
