@@ -1,0 +1,200 @@
+"""Tracking metrics of closed-loop runs: pure functions of arrays.
+
+The first group takes plain arrays (time, signal, reference) and knows
+nothing of the bench; the second (:func:`evaluate`) picks the columns of a
+closed-loop record (:data:`hydroservo.closed_loop.COLUMNS`) and the
+windows of a scenario and applies the first.  SI units throughout.
+
+Definitions
+-----------
+- Tracking error ``e = y - y_ref`` (position: the true piston position
+  ``x_true`` against ``x_ref``; force: ``F`` against ``F_ref``).
+- Peak error: ``max |e|``; RMS error: ``sqrt(mean(e**2))``, both over the
+  samples with ``t >= t_start``.
+- Settling time of a move that ends at ``t_end``: the time after ``t_end``
+  from which on ``|e|`` stays within the band ``max(frac * |step|, abs_band)``
+  up to the end of the window (default ``frac`` 2 %); 0 if it is inside the
+  band at ``t_end`` already, ``inf`` if it leaves the band in the last
+  sample of the window (never settles).
+- Sine tracking: the fundamental at the known frequency ``f`` is fitted by
+  least squares (``a + b sin + c cos``) to a whole number of periods that
+  start after ``settle`` seconds and end at the last sample.  Amplitude
+  ratio ``|Y| / |R|``; phase lag ``arg R - arg Y`` in degrees, wrapped to
+  (-180, 180] (positive: the output lags the reference).
+"""
+import math
+
+import numpy as np
+
+from hydroservo import closed_loop
+
+COL = {name: i for i, name in enumerate(closed_loop.COLUMNS)}
+
+#: Metrics that :func:`evaluate` knows, with their unit.
+METRICS = {
+    "peak_error": "m or N (position, or force for force scenarios)",
+    "rms_error": "m or N (position, or force for force scenarios)",
+    "peak_force_error": "N",
+    "rms_force_error": "N",
+    "settling_time": "s (worst over the moves of a step scenario)",
+    "amplitude_ratio": "1 (sine scenarios)",
+    "phase_lag": "deg (sine scenarios)",
+}
+
+
+# --- array functions -----------------------------------------------------------------
+
+def _window(t, t_start=None, t_stop=None):
+    t = np.asarray(t, dtype=float)
+    mask = np.ones(t.shape, dtype=bool)
+    if t_start is not None:
+        mask &= t >= t_start - 1e-12
+    if t_stop is not None:
+        mask &= t <= t_stop + 1e-12
+    return mask
+
+
+def peak_error(e, t=None, t_start=None):
+    """max |e| over the samples with t >= t_start (all samples without t)."""
+    e = np.asarray(e, dtype=float)
+    if t is not None:
+        e = e[_window(t, t_start)]
+    return float(np.max(np.abs(e))) if e.size else math.nan
+
+
+def rms_error(e, t=None, t_start=None):
+    """sqrt(mean(e**2)) over the samples with t >= t_start."""
+    e = np.asarray(e, dtype=float)
+    if t is not None:
+        e = e[_window(t, t_start)]
+    return float(np.sqrt(np.mean(e * e))) if e.size else math.nan
+
+
+def settling_time(t, e, t_end, step, frac=0.02, abs_band=0.0, t_stop=None):
+    """Time after ``t_end`` from which |e| stays within max(frac*|step|, abs_band).
+
+    ``e`` is the tracking error, ``t_end`` the end of the move, ``t_stop``
+    the end of the window (default: last sample).  Returns 0.0 when |e| is
+    in the band from ``t_end`` on, ``inf`` when it is outside at the last
+    sample of the window, NaN when the window is empty.
+    """
+    t = np.asarray(t, dtype=float)
+    e = np.asarray(e, dtype=float)
+    band = max(frac * abs(step), abs_band)
+    m = _window(t, t_end, t_stop)
+    tw, ew = t[m], e[m]
+    if tw.size == 0 or not np.all(np.isfinite(ew)):
+        return math.nan
+    outside = np.flatnonzero(np.abs(ew) > band)
+    if outside.size == 0:
+        return 0.0
+    last = outside[-1]
+    if last == tw.size - 1:
+        return math.inf
+    return float(tw[last + 1] - t_end)
+
+
+def fit_fundamental(t, y, freq, settle=0.0):
+    """(offset, amplitude, phase rad) of y ~ offset + amp*sin(2 pi f t + phase).
+
+    Least squares over the largest whole number of periods that starts at
+    or after ``settle`` and ends at the last sample.  NaNs if less than one
+    period is available.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    period = 1.0 / freq
+    n_per = math.floor((t[-1] - settle) / period + 1e-9)
+    if n_per < 1:
+        return math.nan, math.nan, math.nan
+    t0 = t[-1] - n_per * period
+    m = t >= t0 - 1e-9
+    # a whole number of periods: drop the duplicate end point of a sampled period
+    tw, yw = t[m], y[m]
+    if tw.size > 1 and abs((tw[-1] - tw[0]) - n_per * period) < 1e-9:
+        tw, yw = tw[1:], yw[1:]
+    w = 2.0 * math.pi * freq
+    A = np.column_stack([np.ones_like(tw), np.sin(w * tw), np.cos(w * tw)])
+    coef, *_ = np.linalg.lstsq(A, yw, rcond=None)
+    a, b, c = coef
+    return float(a), float(math.hypot(b, c)), float(math.atan2(c, b))
+
+
+def amplitude_phase(t, y, y_ref, freq, settle=0.0):
+    """(amplitude ratio, phase lag deg) of y against y_ref at the frequency freq."""
+    _, ay, py = fit_fundamental(t, y, freq, settle)
+    _, ar, pr = fit_fundamental(t, y_ref, freq, settle)
+    if not (ar > 0):
+        return math.nan, math.nan
+    lag = math.degrees(pr - py)
+    lag = (lag + 180.0) % 360.0 - 180.0
+    if lag == -180.0:
+        lag = 180.0
+    return ay / ar, lag
+
+
+# --- records and scenarios ----------------------------------------------------------
+
+def _is_force(scenario):
+    return scenario.trajectory == "force_sine"
+
+
+def applicable(name, scenario):
+    """Whether metric ``name`` applies to ``scenario`` (else evaluate gives None)."""
+    if name not in METRICS:
+        raise KeyError(f"unknown metric '{name}' (known: {', '.join(METRICS)})")
+    if name == "settling_time":
+        return scenario.trajectory == "moves" and bool(scenario.spec.get("moves"))
+    if name in ("amplitude_ratio", "phase_lag"):
+        return scenario.trajectory in ("sine", "force_sine")
+    return True
+
+
+def evaluate(rec, scenario, names, settle=None, band_frac=0.02, abs_band=0.0):
+    """Metrics ``names`` of one closed-loop record of ``scenario``: {name: value|None}.
+
+    ``settle`` (s): samples before it are left out of peak/RMS errors and of
+    the sine fit (default: 0 for errors; one period, at least 0.5 s, for
+    the sine fit).  Settling: worst over the moves, each window running to
+    the start of the next move (or the end).  A metric that does not apply
+    to the scenario is None.
+    """
+    rec = np.asarray(rec, dtype=float)
+    t = rec[:, COL["time"]]
+    if _is_force(scenario):
+        y, yr = rec[:, COL["F"]], rec[:, COL["F_ref"]]
+        freq = scenario.spec["ffreq"]
+    else:
+        y, yr = rec[:, COL["x_true"]], rec[:, COL["x_ref"]]
+        freq = scenario.spec.get("freq")
+    e = y - yr
+    t0 = settle or 0.0
+    out = {}
+    for name in names:
+        if not applicable(name, scenario):
+            out[name] = None
+        elif name == "peak_error":
+            out[name] = peak_error(e, t, t0)
+        elif name == "rms_error":
+            out[name] = rms_error(e, t, t0)
+        elif name in ("peak_force_error", "rms_force_error"):
+            eF = rec[:, COL["F"]] - rec[:, COL["F_ref"]] if _is_force(scenario) \
+                else rec[:, COL["F"]] - rec[:, COL["F_d"]]
+            fn = peak_error if name == "peak_force_error" else rms_error
+            out[name] = fn(eF, t, t0)
+        elif name == "settling_time":
+            moves = [tuple(m) for m in scenario.spec["moves"]]
+            worst = 0.0
+            for i, (tm, d, T) in enumerate(moves):
+                t_stop = moves[i + 1][0] if i + 1 < len(moves) else None
+                st = settling_time(t, e, tm + T, d, band_frac, abs_band, t_stop)
+                if math.isnan(st) or st > worst:
+                    worst = st
+                if math.isnan(worst):
+                    break
+            out[name] = worst
+        else:
+            s = settle if settle is not None else max(0.5, 1.0 / freq)
+            ratio, lag = amplitude_phase(t, y, yr, freq, s)
+            out[name] = ratio if name == "amplitude_ratio" else lag
+    return out
