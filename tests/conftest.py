@@ -1,0 +1,43 @@
+"""Shared fixtures of the physics-core tests: the nominal rig and its plant."""
+import numpy as np
+import pytest
+
+from hydroservo.plant import equilibrium_pressures
+from hydroservo.rig import nominal_rig
+
+
+@pytest.fixture(scope="session")
+def rig():
+    """The shipped nominal rig (read once)."""
+    return nominal_rig()
+
+
+@pytest.fixture
+def P(rig):
+    """A fresh copy of the nominal plant vector (tests may modify it)."""
+    return rig.plant_vector()
+
+
+@pytest.fixture(scope="session")
+def Ts(rig):
+    """The sampling period of the nominal rig, s."""
+    return rig.Ts
+
+
+@pytest.fixture(scope="session")
+def p_eq(rig):
+    """Chamber pressures (p1, p2) of the nominal rig at rest with F = 0."""
+    return equilibrium_pressures(rig.plant_vector())
+
+
+def record_plant(plant, commands):
+    """Step ``plant`` through ``commands``; the states (x, v, p1, p2) before
+    each step and after the last one, and the modes, as arrays."""
+    n = len(commands)
+    states = np.empty((n + 1, 4))
+    modes = np.empty(n + 1, dtype=int)
+    states[0], modes[0] = plant.y[:4], plant.mode
+    for k, u in enumerate(commands):
+        plant.step(float(u))
+        states[k + 1], modes[k + 1] = plant.y[:4], plant.mode
+    return states, modes
