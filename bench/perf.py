@@ -1,0 +1,163 @@
+"""How fast the FMI loop runs, and what it costs over running the core in process.
+
+Three ways to run the same 10 s position-tracking experiment (the 4 Hz sine
+of Fig. 16 extended to 10 s), each timed as the median of several repeats,
+after a first warm-up run so that just-in-time compilation is not counted:
+
+- ``fmi``: the three FMUs through fmpy (:mod:`bench.master`), loop only
+  (instantiation and initialisation excluded); also, in a separately
+  instrumented run, the time inside each FMU's calls per step (doStep plus
+  the set/get calls addressed to that FMU);
+- ``step_loop``: a plain Python loop over the same core objects the FMUs
+  wrap, one call each per sample: ``trajectory.evaluate``,
+  ``controller.control``, ``Plant.step`` (no FMI).  This is the fair
+  baseline for the FMI *overhead*: same granularity, same Python dispatch,
+  only the FMI layer (ctypes, pythonfmu's C++ wrapper, value exchange by
+  reference) removed;
+- ``compiled``: :func:`hydroservo.closed_loop.simulate`, the whole loop in
+  one compiled kernel: the fastest the bench can run a closed loop at all.
+"""
+import statistics
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from hydroservo import controller as ctl
+from hydroservo import trajectory as traj
+from hydroservo.closed_loop import simulate
+from hydroservo.plant import Plant
+
+from bench.master import FmuLoop, experiment, initial_mode, run_in_process
+from bench.scenarios import get_scenario
+
+PERF_SCENARIO = "position_sine_4hz"
+PERF_DURATION = 10.0
+
+
+def perf_experiment(rig=None, duration=PERF_DURATION, scenario=PERF_SCENARIO):
+    sc = get_scenario(scenario)
+    return experiment(replace(sc, duration=duration), rig)
+
+
+def step_loop(exp):
+    """The closed loop as Python calls of the core objects, one per sample and part.
+
+    Returns the record as an array with the columns time, u, x, p1, p2 (for
+    checking it against the other runners)."""
+    P = exp.P
+    plant = Plant(P, exp.Ts, exp.n_sub, x0=exp.y0[0], v0=exp.y0[1], p1_0=exp.y0[2], p2_0=exp.y0[3])
+    Pc, Pt = exp.Pc, exp.Pt
+    cs = ctl.new_state()
+    ref = np.zeros(traj.N_OUT)
+    evaluate, control = traj.evaluate, ctl.control
+    step, outputs = plant.step, plant.outputs
+    Ts = exp.Ts
+    n = exp.n
+    out = np.empty((n, 5))
+    for k in range(n):
+        t = k * Ts
+        evaluate(t, Pt, ref)
+        x, v, p1, p2, F = outputs()
+        u = control(x, p1, p2, ref, Pc, cs)
+        out[k, 0] = t
+        out[k, 1] = u
+        out[k, 2] = x
+        out[k, 3] = p1
+        out[k, 4] = p2
+        step(u)
+    return out
+
+
+def _median_time(fn, repeats):
+    times = []
+    result = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), times, result
+
+
+def measure(repeats=5, rig=None, fmu_dir=None, duration=PERF_DURATION):
+    """All the figures as a dict (seconds unless named otherwise)."""
+    exp = perf_experiment(rig, duration)
+    sim_time = (exp.n - 1) * exp.Ts
+    res = {"scenario": f"{PERF_SCENARIO} extended to {sim_time:g} s", "samples": exp.n,
+           "Ts": exp.Ts, "n_sub": exp.n_sub, "repeats": repeats, "sim_time": sim_time}
+
+    # compiled in-process loop (warm-up first: numba compile or cache load)
+    args = (exp.P, exp.Pc, exp.Pt, exp.y0, initial_mode(exp), exp.n, exp.Ts, exp.n_sub)
+    ref = run_in_process(exp)
+    res["compiled"], res["compiled_all"], _ = _median_time(
+        lambda: simulate(*args), max(repeats, 5))
+
+    # Python loop over the core objects
+    step_loop(replace(exp, n=10))
+    res["step_loop"], res["step_loop_all"], sl = _median_time(lambda: step_loop(exp), repeats)
+    res["step_loop_max_rel_diff"] = float(np.max(np.abs(sl[:, 1:] - np.column_stack(
+        [ref["u"], ref["x"], ref["p1"], ref["p2"]])) / np.max(np.abs(sl[:, 1:]), axis=0)))
+
+    # the FMUs: warm-up run, then repeats of the loop alone
+    fmi_times = []
+    rec = None
+    for i in range(repeats + 1):
+        loop = FmuLoop(exp, fmu_dir)
+        try:
+            rec = loop.run()
+        finally:
+            loop.close()
+        if i:
+            fmi_times.append(rec.meta["wall_time"])
+    res["fmi"] = statistics.median(fmi_times)
+    res["fmi_all"] = fmi_times
+    diffs = [float(np.max(np.abs(rec[c] - ref[c])) / max(np.max(np.abs(ref[c])), 1e-300))
+             for c in ref.columns if c in rec.columns]
+    res["fmi_max_rel_diff"] = max(diffs)
+    res["fmi_bit_identical"] = all(np.array_equal(rec[c], ref[c]) for c in ref.columns)
+
+    # per-FMU share, from an instrumented run
+    loop = FmuLoop(exp, fmu_dir)
+    try:
+        timed = loop.run(timing=True)
+    finally:
+        loop.close()
+    ft = timed.meta["fmu_time"]
+    steps = ft.pop("steps")
+    res["per_fmu_us"] = {name: 1e6 * t / steps for name, t in ft.items()}
+    res["timed_wall"] = timed.meta["wall_time"]
+
+    res["rt_factor"] = sim_time / res["fmi"]
+    res["ratio_fmi_compiled"] = res["fmi"] / res["compiled"]
+    res["ratio_fmi_step_loop"] = res["fmi"] / res["step_loop"]
+    return res
+
+
+def report(res):
+    """The figures as text lines."""
+    us = lambda s: 1e6 * s / res["samples"]  # noqa: E731 - per-sample microseconds
+    lines = [
+        f"scenario: {res['scenario']} ({res['samples']} samples at Ts = {res['Ts'] * 1e3:g} ms, "
+        f"plant n_sub = {res['n_sub']} RK4 sub-steps), median of {res['repeats']} repeats",
+        "",
+        f"FMI loop (3 FMUs through fmpy):   {res['fmi']:.3f} s wall  = {res['rt_factor']:.1f}x real time"
+        f"  ({us(res['fmi']):.1f} us per sample)",
+        "  per FMU, doStep + its set/get calls (instrumented run, "
+        f"{res['timed_wall']:.3f} s):",
+    ]
+    for name, v in res["per_fmu_us"].items():
+        lines.append(f"    {name:<20s} {v:7.1f} us per step")
+    lines += [
+        f"Python step loop (Plant.step, control, evaluate; no FMI): {res['step_loop']:.3f} s"
+        f"  ({us(res['step_loop']):.1f} us per sample)",
+        f"compiled loop (closed_loop.simulate):                      {res['compiled']:.4f} s"
+        f"  ({us(res['compiled']):.2f} us per sample)",
+        "",
+        f"FMI overhead vs. the Python step loop (same calls, no FMI): {res['ratio_fmi_step_loop']:.2f}x",
+        f"FMI vs. the compiled in-process loop:                       {res['ratio_fmi_compiled']:.1f}x",
+        "",
+        f"FMU run vs. in-process run: max relative difference {res['fmi_max_rel_diff']:.3g}"
+        f"{' (bit-identical)' if res['fmi_bit_identical'] else ''}; Python step loop "
+        f"{res['step_loop_max_rel_diff']:.3g}",
+    ]
+    return lines
