@@ -1,0 +1,218 @@
+"""The controller: eq. (10) with z of eq. (7), eq. (16) and its derivative,
+the friction estimates, saturation, and the force-error decay of eq. (12).
+
+Expected values are written out from the paper's formulas with explicit
+numbers (nominal rig: bore 5.08 cm, rod 2.54 cm, stroke 1.22 m,
+V10 = V20 = 1.2e-4 m^3, beta 1 GPa, ps 6.895 MPa, pr 0, m 454 kg).
+"""
+import math
+
+import numpy as np
+import pytest
+
+from hydroservo import closed_loop, controller, trajectory
+from hydroservo.controller import (FORCE, G_COULOMB, G_NONE, G_TABLE, P_LAW, PD_LAW, POSITION,
+                                   S_AHAT, S_FD, S_FD_DOT, S_STARTED, S_U, S_VHAT, S_XHAT, S_Z,
+                                   control, controller_vector, force_law, friction_estimate,
+                                   new_state)
+from hydroservo.plant import Plant, equilibrium_pressures
+
+A1 = math.pi * 0.0508 ** 2 / 4
+A2 = math.pi * (0.0508 ** 2 - 0.0254 ** 2) / 4
+S, V10, V20, BETA, PS, PR, M = 1.22, 1.2e-4, 1.2e-4, 1.0e9, 6.895e6, 0.0, 454.0
+C1, C2, C3, C4 = 3.0e-7, 3.2e-7, 3.6e-7, 3.8e-7       # distinct, so a swapped branch shows
+TS = 0.002
+
+
+@pytest.fixture
+def Pc(rig):
+    return controller_vector(rig, c1=C1, c2=C2, c3=C3, c4=C4, kF=150.0)
+
+
+def eq10(x, v, F, Fd, Fd_dot, p1, p2, kF, branch):
+    V1, V2 = V10 + A1 * x, V20 + A2 * (S - x)
+    num = Fd_dot - kF * (F - Fd) + v * BETA * (A2 ** 2 / V2 + A1 ** 2 / V1)
+    if branch > 0:
+        z = BETA * (A2 * C3 / V2 * math.sqrt(p2 - PR) + A1 * C1 / V1 * math.sqrt(PS - p1))
+    else:
+        z = BETA * (A2 * C4 / V2 * math.sqrt(PS - p2) + A1 * C2 / V1 * math.sqrt(p1 - PR))
+    return num, z
+
+
+@pytest.mark.parametrize("v, F, branch", [(0.05, 1000.0, +1), (-0.05, 2000.0, -1)])
+def test_eq10_by_hand(Pc, v, F, branch):
+    """u = (F_d' - kF (F - F_d) + v beta (A2^2/V2 + A1^2/V1)) / z; the branch
+    of z (c1, c3 for a numerator >= 0, c2, c4 below) follows the numerator."""
+    x, Fd, Fd_dot, p1, p2 = 0.4, 1500.0, 2000.0, 1.5e6, 4.5e6
+    num, z = eq10(x, v, F, Fd, Fd_dot, p1, p2, 150.0, branch)
+    assert np.sign(num) == branch
+    _, z_other = eq10(x, v, F, Fd, Fd_dot, p1, p2, 150.0, -branch)
+    assert abs(z_other / z - 1) > 0.05                 # the branches really differ here
+    cs = new_state()
+    u = force_law(x, v, F, Fd, Fd_dot, p1, p2, Pc, cs)
+    assert 0.05 < abs(num / z) < 1.0                    # not saturated
+    assert u == pytest.approx(num / z, rel=1e-12)
+    assert cs[S_Z] == pytest.approx(z, rel=1e-12) and cs[S_U] == u
+    assert cs[S_FD] == Fd and cs[S_FD_DOT] == Fd_dot
+
+
+def test_eq10_root_floor(Pc):
+    """At p1 = ps the root of eq. (7) is floored at dp_min, keeping z > 0."""
+    x, p1, p2 = 0.4, PS, 3.5e6
+    V1, V2 = V10 + A1 * x, V20 + A2 * (S - x)
+    z = BETA * (A2 * C3 / V2 * math.sqrt(p2) + A1 * C1 / V1 * math.sqrt(1.0e4))
+    cs = new_state()
+    u = force_law(x, 0.0, 0.0, 100.0, 0.0, p1, p2, Pc, cs)
+    assert cs[S_Z] == pytest.approx(z, rel=1e-12)
+    assert u == pytest.approx(150.0 * 100.0 / z, rel=1e-12)
+
+
+def test_eq10_saturates_at_u_max(rig):
+    Pc = controller_vector(rig.with_values(u_max=0.5))
+    cs = new_state()
+    assert force_law(0.6, 0.0, 0.0, 1.0e5, 0.0, 2.0e6, 2.7e6, Pc, cs) == 0.5
+    assert force_law(0.6, 0.0, 0.0, -1.0e5, 0.0, 2.0e6, 2.7e6, Pc, cs) == -0.5
+    assert force_law(0.6, 0.0, 0.0, 1.0, 0.0, 2.0e6, 2.7e6, Pc, cs) < 0.5
+
+
+def test_eq16_by_hand(rig):
+    """One sample of the position law with the friction table: observer update,
+    g_hat and its slope, F_d of eq. (16) and dF_d/dt, all written out."""
+    kp, kv, obs_f = 1.15e6, 4.6e4, 40.0
+    Pc = controller_vector(rig, law=POSITION, friction=G_TABLE, kp=kp, kv=kv, obs_f=obs_f)
+    # observer state before the sample: x_hat, v_hat, a_hat
+    xh, vh, ah = 0.60, 0.02, 1.5
+    cs = new_state()
+    cs[S_STARTED], cs[S_XHAT], cs[S_VHAT], cs[S_AHAT] = 1.0, xh, vh, ah
+    x, p1, p2 = 0.600045, 2.4e6, 2.9e6
+    ref = np.array([0.6003, 0.025, 0.8, 12.0, 0.0, 0.0, 0.0])   # x_ref, v_ref, a_ref, j_ref
+    # alpha-beta observer, both poles at r = exp(-2 pi f Ts)
+    r = math.exp(-2 * math.pi * obs_f * TS)
+    alpha, beta_o = 1 - r * r, (1 - r) ** 2
+    x_pred = xh + TS * vh + 0.5 * TS ** 2 * ah
+    v_pred = vh + TS * ah
+    v = v_pred + beta_o / TS * (x - x_pred)
+    assert 0.01 < v < 0.038                     # inside the sloped table segment
+    slope = (400.0 - 577.0) / (0.038 - 0.01)   # DEFAULT_TABLE: (0.01, 577 N) -> (0.038, 400 N)
+    g = 577.0 + slope * (v - 0.01)
+    F = A1 * p1 - A2 * p2
+    a = (F - g) / M
+    Fd = M * 0.8 - kv * (v - 0.025) - kp * (x - 0.6003) + g
+    Fd_dot = M * 12.0 - kv * (a - 0.8) - kp * (v - 0.025) + slope * a
+    u = control(x, p1, p2, ref, Pc, cs)
+    assert cs[S_XHAT] == pytest.approx(x_pred + alpha * (x - x_pred), rel=1e-14)
+    assert cs[S_VHAT] == pytest.approx(v, rel=1e-12)
+    assert cs[S_AHAT] == pytest.approx(a, rel=1e-12)
+    assert cs[S_FD] == pytest.approx(Fd, rel=1e-12)
+    assert cs[S_FD_DOT] == pytest.approx(Fd_dot, rel=1e-12)
+    assert u == force_law(x, v, F, cs[S_FD], cs[S_FD_DOT], p1, p2, Pc, new_state())
+
+
+def test_first_sample_starts_observer(rig):
+    """The observer starts at the measured position with v_hat = 0."""
+    Pc = controller_vector(rig, law=POSITION, friction=G_COULOMB)
+    cs = new_state()
+    ref = np.array([0.61, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    control(0.6, 2.0e6, 2.7e6, ref, Pc, cs)
+    assert cs[S_XHAT] == 0.6 and cs[S_VHAT] == 0.0
+    assert cs[S_FD] == pytest.approx(-1.15e6 * (0.6 - 0.61), rel=1e-12)
+
+
+def test_observer_tracks_a_ramp(rig):
+    """The alpha-beta observer has no steady-state error on a constant velocity."""
+    Pc = controller_vector(rig, law=P_LAW, kP=0.0)
+    cs = new_state()
+    ref = np.zeros(7)
+    for k in range(300):
+        control(0.3 + 0.05 * k * TS, 0.0, 0.0, ref, Pc, cs)
+    assert cs[S_VHAT] == pytest.approx(0.05, rel=1e-9)
+
+
+@pytest.mark.parametrize("law", [P_LAW, PD_LAW])
+def test_linear_laws(rig, law):
+    """u = -kP (x - x_ref) - kV (v - v_ref) + u_ref, saturated (VIII.B)."""
+    Pc = controller_vector(rig, law=law, kP=20.0, kV=3.0)
+    cs = new_state()
+    ref = np.array([0.62, 0.1, 0.0, 0.0, 0.0, 0.0, 0.05])
+    u = control(0.61, 2e6, 2.7e6, ref, Pc, cs)          # first sample: v_hat = 0
+    expected = -20.0 * (0.61 - 0.62) + 0.05 - (3.0 * (0.0 - 0.1) if law == PD_LAW else 0.0)
+    assert u == pytest.approx(expected, rel=1e-12)
+    ref[0] = 1.0
+    assert control(0.61, 2e6, 2.7e6, ref, Pc, new_state()) == 1.0
+
+
+def test_friction_estimates(rig):
+    """none: 0; Coulomb: fc*sat(v/v_eps) with the asymmetric levels; table:
+    piecewise linear through the breakpoints, constant beyond the ends."""
+    Pc = controller_vector(rig, friction=G_NONE)
+    assert friction_estimate(0.05, Pc) == (0.0, 0.0)
+    Pc = controller_vector(rig, friction=G_COULOMB, coulomb_pos=400.0, coulomb_neg=300.0, v_eps=0.002)
+    for v, g, dg in [(0.01, 400.0, 0.0), (0.002, 400.0, 0.0), (0.001, 200.0, 2.0e5),
+                     (0.0, 0.0, 2.0e5), (-0.001, -150.0, 1.5e5), (-0.002, -300.0, 0.0),
+                     (-0.5, -300.0, 0.0)]:
+        got = friction_estimate(v, Pc)
+        assert got[0] == pytest.approx(g, abs=1e-12) and got[1] == pytest.approx(dg, rel=1e-12)
+    tv = [-0.2, -0.05, -0.01, -0.001, 0.001, 0.02, 0.06, 0.3]
+    tf = [-350.0, -380.0, -450.0, -600.0, 800.0, 560.0, 420.0, 390.0]
+    Pc = controller_vector(rig, friction=G_TABLE, table_v=tv, table_f=tf)
+    grid = np.concatenate([np.linspace(-0.5, 0.5, 2001), tv])
+    vals = np.array([friction_estimate(v, Pc)[0] for v in grid])
+    np.testing.assert_allclose(vals, np.interp(grid, tv, tf), rtol=1e-12, atol=1e-9)
+    for i in range(7):                                  # slope inside each segment
+        v = 0.5 * (tv[i] + tv[i + 1])
+        assert friction_estimate(v, Pc)[1] == pytest.approx((tf[i + 1] - tf[i]) / (tv[i + 1] - tv[i]), rel=1e-12)
+        d = 1e-7
+        fd = (friction_estimate(v + d, Pc)[0] - friction_estimate(v - d, Pc)[0]) / (2 * d)
+        assert friction_estimate(v, Pc)[1] == pytest.approx(fd, rel=1e-5)
+    assert friction_estimate(-1.0, Pc) == (-350.0, 0.0)
+    assert friction_estimate(1.0, Pc) == (390.0, 0.0)
+    with pytest.raises(ValueError):
+        controller_vector(rig, table_v=tv[::-1], table_f=tf)
+
+
+# --- F - F_d decays at rate kF (eq. (12)) -----------------------------------------
+
+def _decay_rate(t, err, k0=1, k1=40):
+    return -np.polyfit(t[k0:k1], np.log(np.abs(err[k0:k1])), 1)[0]
+
+
+@pytest.mark.parametrize("F_ref", [300.0, -300.0])
+def test_force_error_decays_at_kF(rig, F_ref):
+    """Nominal plant, exact controller model, piston stuck by friction (|F_d| <
+    Coulomb force): eq. (10) fed the true state makes F - F_d decay as
+    exp(-kF t).  Sampled at 500 Hz with u held, the decay per sample is
+    1 - kF*Ts, i.e. a rate -ln(1 - kF Ts)/Ts = 52.7 1/s for kF = 50 1/s."""
+    kF = 50.0
+    Pc = controller_vector(rig, law=FORCE, kF=kF)
+    plant = Plant(rig.plant_vector(), rig.Ts, x0=0.61)
+    cs = new_state()
+    n = 60
+    err = np.empty(n)
+    for k in range(n):
+        x, v, p1, p2, F = plant.outputs()
+        err[k] = F - F_ref
+        plant.step(force_law(x, v, F, F_ref, 0.0, p1, p2, Pc, cs))
+    assert plant.mode == 0 and plant.y[0] == 0.61
+    rate = _decay_rate(np.arange(n) * rig.Ts, err)
+    assert rate == pytest.approx(kF, rel=0.1)
+    assert rate == pytest.approx(-math.log(1 - kF * rig.Ts) / rig.Ts, rel=0.01)
+    assert abs(err[-1]) < 0.01 * abs(err[0])
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "the observer's model acceleration (F - g_hat(v_hat))/m ignores sticking: a stuck "
+    "piston gets v_hat ~ 1.5 mm/s, whose v*beta*(A1^2/V1 + A2^2/V2) term in eq. (10) "
+    "(~8 kN/s) stops the decay: measured rate -3 1/s over 0.1 s instead of 52.7"))
+def test_force_error_decays_at_kF_with_observer(rig):
+    """The same experiment through the whole controller (closed_loop.simulate,
+    velocity from the controller's observer)."""
+    kF = 50.0
+    P = rig.plant_vector()
+    Pc = controller_vector(rig, law=FORCE, kF=kF)
+    Pt = trajectory.force_sine(0.61, 300.0, 0.0, 1.0)
+    y0 = np.array([0.61, 0.0, *equilibrium_pressures(P)])
+    rec = closed_loop.simulate(P, Pc, Pt, y0, 0, 60, rig.Ts, 20)
+    col = closed_loop.COLUMNS
+    err = rec[:, col.index("F")] - rec[:, col.index("F_d")]
+    rate = _decay_rate(rec[:, 0], err, 1, 50)
+    assert rate == pytest.approx(kF, rel=0.1)
