@@ -1,0 +1,575 @@
+"""Parameter identification of the paper's section V.A and VI.
+
+Valve coefficients and bulk modulus (eqs. (19)-(21))
+----------------------------------------------------
+The chamber equations (3)-(4) with the flows (1)-(2) are linear in 1/beta and
+the orifice coefficients:
+
+    side 1:  -(1/beta) V1 dp1 + c1 w1 + c2 w2 = A1 dx
+    side 2:  -(1/beta) V2 dp2 + c3 w3 + c4 w4 = -A2 dx
+
+with w1 = u r(ps - p1) dt (u >= 0), w2 = u r(p1 - pr) dt (u < 0),
+w3 = -u r(p2 - pr) dt (u >= 0), w4 = -u r(ps - p2) dt (u < 0) and r the
+signed square root.  The paper writes them with finite-difference
+derivatives; here they are written in *integral* form over each sampling
+interval [t_k, t_k+1], where the command u_k is held (zero-order hold), so
+the valve branch and the factor u are constant inside the interval:
+
+    dp  -> p(k+1) - p(k)                       (exact)
+    dx  -> x(k+1) - x(k)                       (exact)
+    V   -> (V(k) + V(k+1)) / 2                 (V is linear in x)
+    w   -> u_k Ts (r(k) + r(k+1)) / 2          (trapezoid of the smooth root)
+
+Nothing is differentiated and no sample mixes two commands, so the
+discontinuity of u*sqrt(dp) at the samples costs nothing; the only
+approximation is the trapezoid of the root inside one 2 ms interval.  To
+beat noise and 16-bit quantisation, every column *and* the right-hand side
+are then filtered with the same linear low-pass (a Hann FIR of
+``filter_length`` taps, default 21 = 42 ms at 500 Hz): a linear filter
+applied to both sides of a linear equation leaves the equation (and the
+parameters) unchanged, and its lag cancels.  Without it the noise of the
+per-interval pressure difference would sit in the 1/beta regressor
+(errors-in-variables bias); filtered, it is ~1e-3 of the signal.
+
+A filtered row is used only if every interval under the filter window is
+valid: both orifice pressure drops of the active branch at least ``dp_min``
+(default 2 bar, outside the laminar region and with no flow reversal inside
+the interval), chamber pressures at least ``dp_min`` above the return
+(cavitation floor), and the piston at least ``stroke_margin`` from both
+stops.  Side 1 gives (1/beta, c1, c2), side 2 (1/beta, c3, c4); the joint fit
+stacks both with one 1/beta (both sides' rows are volumes, m^3).
+
+Friction (Fig. 6)
+-----------------
+Each constant-command run gives one point (v, g): in the second half of the
+travel (after the start transient, before the far stop) a quadratic fit of
+x(t) gives the mean velocity v and acceleration a, and g = mean(p1 A1 - p2 A2)
+- m a.  Where the Stribeck slope is steeper than the valve's damping the
+piston does not slide steadily but sticks and slips at the hydraulic natural
+frequency; those runs are recognised by the force oscillation (detrended
+std of F above ``STICK_SLIP_SPREAD`` of |g|).  Their mean force is a time
+average over sticking and slipping, not a point of the slip curve, so only
+the slowest one per direction is kept, as the low-speed limit (the Stribeck
+curve is flat at v -> 0, where the piston is nearly always close to
+breakaway).  The 8 breakpoints of the controller's table (4 per direction)
+are then: the slowest run, the slowest steadily sliding run, their geometric
+mean with the fastest, the fastest (log-spaced over the data range when no
+run sticks); the values come from a least-squares fit of the controller's
+piecewise-linear interpolation (constant beyond the ends) to the points.
+"""
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hydroservo.controller import N_TABLE
+from hydroservo.errors import BenchError
+
+#: Hann FIR length (taps) applied to both sides of the integral equations.
+FILTER_LENGTH = 21
+#: Smallest orifice pressure drop / pressure above return that is used, Pa.
+DP_MIN = 2.0e5
+#: Distance from the stops inside which samples are not used, m.
+STROKE_MARGIN = 1.0e-3
+#: Fewest valid sampling intervals of one valve branch (u > 0 or u < 0).
+MIN_BRANCH_SAMPLES = 100
+#: Commands with |u| below this carry no information on c (and are not counted).
+U_EPS = 1.0e-3
+#: Smallest piston travel over the valid samples for beta to be observable, m.
+MIN_TRAVEL = 1.0e-3
+#: Largest relative standard error accepted for an identified parameter.
+MAX_REL_STDERR = 0.05
+#: Detrended force std / |g| above which a constant-command run is stick-slip.
+STICK_SLIP_SPREAD = 0.05
+#: Constant-command runs: shortest usable steady window, s; smallest travel, m.
+MIN_WINDOW = 0.2
+MIN_RUN_TRAVEL = 1.0e-3
+#: Margin from the far stop at which a constant-command run's window ends, m.
+FAR_STOP_MARGIN = 5.0e-3
+
+
+class IdentificationError(BenchError):
+    """Data that cannot identify a parameter: names the parameter and why."""
+
+
+# --------------------------------------------------------------------------
+# input
+# --------------------------------------------------------------------------
+@dataclass
+class Signals:
+    """The measured signals of one run (SI), whatever they came from."""
+
+    name: str
+    u: np.ndarray
+    x: np.ndarray
+    p1: np.ndarray
+    p2: np.ndarray
+    rate: float
+
+    @property
+    def Ts(self):
+        return 1.0 / self.rate
+
+    def __len__(self):
+        return len(self.u)
+
+
+def signals(trace, rig=None, name=None):
+    """Signals from a :class:`bench.traces.Trace`, a mapping of columns, or a
+    closed-loop record (``hydroservo.closed_loop.COLUMNS``; rate from ``rig``)."""
+    if isinstance(trace, Signals):
+        return trace
+    if isinstance(trace, np.ndarray):
+        from hydroservo.closed_loop import COLUMNS
+        if trace.ndim != 2 or trace.shape[1] != len(COLUMNS):
+            raise IdentificationError(f"{name or 'record'}: not a closed-loop record "
+                                      f"(shape {trace.shape})")
+        if rig is None:
+            raise IdentificationError(f"{name or 'record'}: a record needs the rig for its rate")
+        col = {c: trace[:, i] for i, c in enumerate(COLUMNS)}
+        return Signals(name or "record", col["u"], col["x"], col["p1"], col["p2"], float(rig["rate"]))
+    if isinstance(trace, dict):
+        get = trace.__getitem__
+        label = name or trace.get("name", "trace")
+        t = np.asarray(get("time"), float)
+        rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 else float(rig["rate"])
+    else:
+        get = lambda k: getattr(trace, k)  # noqa: E731
+        label = name or str(getattr(trace, "path", "trace"))
+        rate = float(getattr(trace, "rate", 0.0) or (rig["rate"] if rig is not None else 0.0))
+    sig = Signals(label, *(np.asarray(get(k), dtype=float) for k in ("u", "x", "p1", "p2")), rate)
+    if not sig.rate > 0:
+        raise IdentificationError(f"{label}: unknown sampling rate")
+    return sig
+
+
+def _list(traces):
+    if isinstance(traces, (np.ndarray, dict, Signals)) or hasattr(traces, "u"):
+        return [traces]
+    return list(traces)
+
+
+def signed_root(d):
+    return np.sign(d) * np.sqrt(np.abs(d))
+
+
+def hann(n):
+    """Hann window of n taps (all positive), normalised to unit sum."""
+    h = np.hanning(n + 2)[1:-1] if n > 1 else np.ones(1)
+    return h / h.sum()
+
+
+def _fir(a, h):
+    return np.convolve(a, h, mode="valid")
+
+
+# --------------------------------------------------------------------------
+# valve coefficients and bulk modulus
+# --------------------------------------------------------------------------
+#: unknowns of each side's regression
+SIDE_UNKNOWNS = {1: ("inv_beta", "c1", "c2"), 2: ("inv_beta", "c3", "c4")}
+_ORIFICE = {"c1": "supply -> side 1, u > 0", "c2": "side 1 -> return, u < 0",
+            "c3": "side 2 -> return, u > 0", "c4": "supply -> side 2, u < 0"}
+
+
+def chamber_rows(sig, rig, side, dp_min=DP_MIN, stroke_margin=STROKE_MARGIN):
+    """Per-interval integral equations of one chamber: (M (n-1, 3), b, valid, u_k).
+
+    Columns of M: 1/beta, the u >= 0 coefficient, the u < 0 coefficient.
+    """
+    Ts = sig.Ts
+    ps, pr, s = rig["ps"], rig["pr"], rig["stroke"]
+    x, u = sig.x, sig.u
+    uk = u[:-1]
+    pos = uk >= 0.0
+    dx = np.diff(x)
+    if side == 1:
+        p = sig.p1
+        V = rig["V10"] + rig.A1 * x
+        d_pos, d_neg = ps - p, p - pr
+        sign_w, sign_b, area = 1.0, 1.0, rig.A1
+    else:
+        p = sig.p2
+        V = rig["V20"] + rig.A2 * (s - x)
+        d_pos, d_neg = p - pr, ps - p
+        sign_w, sign_b, area = -1.0, -1.0, rig.A2
+    d = np.where(pos[:, None], np.c_[d_pos[:-1], d_pos[1:]], np.c_[d_neg[:-1], d_neg[1:]])
+    root = 0.5 * (signed_root(d[:, 0]) + signed_root(d[:, 1]))
+    w = sign_w * Ts * uk * root
+    M = np.empty((len(uk), 3))
+    M[:, 0] = -0.5 * (V[:-1] + V[1:]) * np.diff(p)
+    M[:, 1] = np.where(pos, w, 0.0)
+    M[:, 2] = np.where(pos, 0.0, w)
+    b = sign_b * area * dx
+    valid = (np.abs(d[:, 0]) >= dp_min) & (np.abs(d[:, 1]) >= dp_min) & \
+        (np.sign(d[:, 0]) == np.sign(d[:, 1]))
+    valid &= (np.minimum(p[:-1], p[1:]) >= pr + dp_min)
+    valid &= (np.minimum(x[:-1], x[1:]) >= stroke_margin) & \
+        (np.maximum(x[:-1], x[1:]) <= s - stroke_margin)
+    valid &= np.all(np.isfinite(M), axis=1) & np.isfinite(b)
+    return M, b, valid, uk
+
+
+@dataclass
+class ValveBetaResult:
+    """Identified bulk modulus and valve coefficients, with their diagnostics."""
+
+    beta: float
+    c1: float
+    c2: float
+    c3: float
+    c4: float
+    #: beta from each side's own regression
+    beta_side1: float
+    beta_side2: float
+    #: the c of each side's own regression (the joint fit's c are the fields above)
+    side_fits: dict
+    #: relative standard error of each joint estimate (rows counted as n/filter_length)
+    rel_stderr: dict
+    #: valid samples used: {"side1": n, "side2": n, "side1_pos": n, ...}
+    samples: dict
+    #: rms of the joint residual relative to the rms of the right-hand side, per side
+    residual: dict
+    filter_length: int = FILTER_LENGTH
+    dp_min: float = DP_MIN
+    traces: list = field(default_factory=list)
+
+    def values(self):
+        """{rig key: value} of the identified parameters."""
+        return {"beta": self.beta, "c1": self.c1, "c2": self.c2, "c3": self.c3, "c4": self.c4}
+
+
+def _solve(D, y):
+    """Least squares with column scaling: (theta, scaled D, column scales, residual)."""
+    scale = np.linalg.norm(D, axis=0)
+    scale[scale == 0] = 1.0
+    Ds = D / scale
+    theta_s, *_ = np.linalg.lstsq(Ds, y, rcond=None)
+    theta = theta_s / scale
+    res = y - D @ theta
+    return theta, Ds, scale, res
+
+
+def _stderr(Ds, scale, res, inflate):
+    """Standard errors of the unscaled parameters; ``inflate`` accounts for the
+    correlation the FIR filter puts between neighbouring rows (its length)."""
+    n, p = Ds.shape
+    s2 = float(res @ res) / max(n - p, 1)
+    try:
+        cov = np.linalg.inv(Ds.T @ Ds) * s2 * inflate
+    except np.linalg.LinAlgError:
+        return np.full(p, np.inf)
+    return np.sqrt(np.abs(np.diag(cov))) / scale
+
+
+def identify_valve_and_beta(traces, rig, filter_length=FILTER_LENGTH, dp_min=DP_MIN,
+                            stroke_margin=STROKE_MARGIN):
+    """Least squares of eqs. (19)-(21) on open-loop sweeps -> :class:`ValveBetaResult`.
+
+    ``traces``: one or several traces (Trace, column mapping, record or
+    :class:`Signals`) with a command of both signs and piston motion.
+    ``rig``: supplies ps, pr, stroke, areas, V10, V20 (and the rate of records).
+    Raises :class:`IdentificationError` naming the parameter that the data
+    cannot identify.
+    """
+    sigs = [signals(t, rig) for t in _list(traces)]
+    if not sigs:
+        raise IdentificationError("valve/beta identification: no trace given")
+    h = hann(filter_length)
+    L = len(h)
+    names = ", ".join(s.name for s in sigs)
+    rows = {1: [], 2: []}
+    counts = {}
+    x_valid = []
+    for side in (1, 2):
+        n_pos = n_neg = n_any_pos = n_any_neg = 0
+        for sig in sigs:
+            if len(sig) < L + 2:
+                continue
+            M, b, valid, uk = chamber_rows(sig, rig, side, dp_min, stroke_margin)
+            n_any_pos += int(np.sum(uk > U_EPS))
+            n_any_neg += int(np.sum(uk < -U_EPS))
+            n_pos += int(np.sum(valid & (uk > U_EPS)))
+            n_neg += int(np.sum(valid & (uk < -U_EPS)))
+            ok = _fir(valid.astype(float), np.ones(L)) > L - 0.5
+            Mf = np.column_stack([_fir(M[:, j], h) for j in range(3)])[ok]
+            bf = _fir(b, h)[ok]
+            rows[side].append((Mf, bf))
+            if side == 1:
+                x_valid.append(sig.x[:-1][valid])
+        counts[side] = (n_pos, n_neg, n_any_pos, n_any_neg)
+    # --- excitation checks, before any number is produced -------------------
+    for side in (1, 2):
+        n_pos, n_neg, any_pos, any_neg = counts[side]
+        c_pos, c_neg = SIDE_UNKNOWNS[side][1:]
+        for c, n, n_any, sign in ((c_pos, n_pos, any_pos, "positive"),
+                                  (c_neg, n_neg, any_neg, "negative")):
+            if n_any == 0:
+                raise IdentificationError(
+                    f"{c} ({_ORIFICE[c]}) cannot be identified from {names}: the valve command u "
+                    f"is never {sign} (|u| > {U_EPS:g}), so that orifice never opens; "
+                    f"use a sine sweep of u through both signs")
+            if n < MIN_BRANCH_SAMPLES:
+                raise IdentificationError(
+                    f"{c} ({_ORIFICE[c]}) cannot be identified from {names}: only {n} valid "
+                    f"sample(s) with u {sign} (of {n_any}; need {MIN_BRANCH_SAMPLES}); the others "
+                    f"are in the laminar region (orifice drop < {dp_min:g} Pa), near the "
+                    f"cavitation floor or within {stroke_margin:g} m of a stop")
+    xs = np.concatenate(x_valid) if x_valid else np.zeros(0)
+    travel = float(np.ptp(xs)) if xs.size else 0.0
+    if travel < MIN_TRAVEL:
+        raise IdentificationError(
+            f"beta cannot be identified from {names}: the piston does not move in the valid "
+            f"samples (travel {travel:.3g} m < {MIN_TRAVEL:g} m); with no motion only the "
+            f"products c_i*beta are observable, not beta and c_i separately")
+    # --- per-side and joint least squares ----------------------------------
+    side_fits = {}
+    stacked = {}
+    for side in (1, 2):
+        D = np.concatenate([m for m, _ in rows[side]])
+        y = np.concatenate([b for _, b in rows[side]])
+        stacked[side] = (D, y)
+        theta, *_ = _solve(D, y)
+        if not theta[0] > 0:
+            raise IdentificationError(
+                f"beta cannot be identified from side {side} of {names}: the fit gives "
+                f"1/beta = {theta[0]:.3g} 1/Pa (not positive); the pressure dynamics are not excited")
+        side_fits[side] = dict(zip(("beta",) + SIDE_UNKNOWNS[side][1:], (1.0 / theta[0], *theta[1:])))
+    D1, y1 = stacked[1]
+    D2, y2 = stacked[2]
+    D = np.zeros((len(y1) + len(y2), 5))
+    D[:len(y1), 0] = D1[:, 0]
+    D[:len(y1), 1:3] = D1[:, 1:]
+    D[len(y1):, 0] = D2[:, 0]
+    D[len(y1):, 3:5] = D2[:, 1:]
+    y = np.concatenate([y1, y2])
+    theta, Ds, scale, res = _solve(D, y)
+    se = _stderr(Ds, scale, res, L)
+    keys = ("beta", "c1", "c2", "c3", "c4")
+    rel = {"beta": float(se[0] / abs(theta[0]))}
+    for i, k in enumerate(keys[1:], start=1):
+        rel[k] = float(se[i] / abs(theta[i])) if theta[i] != 0 else math.inf
+    for k in keys:
+        if not rel[k] <= MAX_REL_STDERR:
+            why = ("the pressure and motion data do not separate it from the other parameters"
+                   if k == "beta" else f"orifice {_ORIFICE[k]} is too weakly excited")
+            raise IdentificationError(
+                f"{k} cannot be identified from {names}: relative standard error "
+                f"{rel[k]:.2g} > {MAX_REL_STDERR:g}; {why}")
+        if k != "beta" and not theta[keys.index(k)] > 0:
+            raise IdentificationError(f"{k} cannot be identified from {names}: the fit gives "
+                                      f"{theta[keys.index(k)]:.3g} (not positive)")
+    if not theta[0] > 0:
+        raise IdentificationError(f"beta cannot be identified from {names}: 1/beta fit "
+                                  f"{theta[0]:.3g} is not positive")
+    r1 = res[:len(y1)]
+    r2 = res[len(y1):]
+    residual = {"side1": float(np.sqrt(np.mean(r1 ** 2)) / np.sqrt(np.mean(y1 ** 2))),
+                "side2": float(np.sqrt(np.mean(r2 ** 2)) / np.sqrt(np.mean(y2 ** 2)))}
+    samples = {"side1": len(y1), "side2": len(y2),
+               "side1_pos": counts[1][0], "side1_neg": counts[1][1],
+               "side2_pos": counts[2][0], "side2_neg": counts[2][1]}
+    return ValveBetaResult(1.0 / theta[0], *map(float, theta[1:]),
+                           side_fits[1]["beta"], side_fits[2]["beta"], side_fits,
+                           rel, samples, residual, L, dp_min, [s.name for s in sigs])
+
+
+# --------------------------------------------------------------------------
+# friction-velocity curve
+# --------------------------------------------------------------------------
+def constant_command(sig, rtol=1e-3):
+    """The constant command of a run, or None if u varies (or is zero)."""
+    u = sig.u
+    med = float(np.median(u))
+    if abs(med) < U_EPS:
+        return None
+    if np.max(np.abs(u - med)) > 1e-6 + rtol * abs(med):
+        return None
+    return med
+
+
+@dataclass
+class FrictionPoint:
+    """One constant-command run reduced to a point of the friction curve."""
+
+    name: str
+    u: float
+    v: float        # mean velocity in the window, m/s
+    g: float        # friction force F - m a, N
+    spread: float   # detrended std of F / |g|
+    steady: bool    # False: stick-slip (g is a time average)
+    window: tuple   # (t_start, t_end) s
+    used: bool = True
+
+
+def friction_point(trace, rig, mass=None, stick_slip_spread=STICK_SLIP_SPREAD):
+    """Reduce one constant-command run to a :class:`FrictionPoint`."""
+    sig = signals(trace, rig)
+    u0 = constant_command(sig)
+    if u0 is None:
+        raise IdentificationError(
+            f"{sig.name}: not a constant-command run (u varies or is zero); the friction curve "
+            f"needs open-loop runs at one constant valve command each")
+    m = rig["mass"] if mass is None else mass
+    s = rig["stroke"]
+    x = sig.x
+    t = np.arange(len(x)) * sig.Ts
+    direction = 1.0 if u0 > 0 else -1.0
+    moved = np.flatnonzero(direction * (x - x[0]) > MIN_RUN_TRAVEL / 2)
+    if moved.size == 0:
+        raise IdentificationError(
+            f"{sig.name}: friction at u = {u0:+.4g} cannot be identified: the piston does not move "
+            f"(travel {np.ptp(x):.3g} m); the command is below breakaway or the piston is at a stop")
+    i0 = int(moved[0])
+    far = np.flatnonzero((x >= s - FAR_STOP_MARGIN) if direction > 0 else (x <= FAR_STOP_MARGIN))
+    far = far[far > i0]
+    i1 = int(far[0]) if far.size else len(x)
+    i_mid = (i0 + i1) // 2
+    w = slice(i_mid, i1)
+    n = i1 - i_mid
+    travel = abs(x[i1 - 1] - x[i_mid]) if n > 0 else 0.0
+    if n * sig.Ts < MIN_WINDOW or travel < MIN_RUN_TRAVEL:
+        raise IdentificationError(
+            f"{sig.name}: friction at u = {u0:+.4g} cannot be identified: the steady part of the "
+            f"run is too short ({n * sig.Ts:.3g} s, {travel:.3g} m; need {MIN_WINDOW:g} s and "
+            f"{MIN_RUN_TRAVEL:g} m); run longer or start at the stroke end")
+    tw = t[w] - t[w].mean()
+    c2, c1, _ = np.polyfit(tw, x[w], 2)
+    v = float(c1)
+    a = float(2.0 * c2)
+    F = rig.A1 * sig.p1[w] - rig.A2 * sig.p2[w]
+    g = float(F.mean() - m * a)
+    trend = np.polyval(np.polyfit(tw, F, 1), tw)
+    spread = float(np.std(F - trend) / max(abs(g), 1.0))
+    if direction * v <= 0:
+        raise IdentificationError(f"{sig.name}: the piston moves against the command "
+                                  f"u = {u0:+.4g} (v = {v:.3g} m/s); not an open-loop run")
+    return FrictionPoint(sig.name, u0, v, g, spread, spread <= stick_slip_spread,
+                         (float(t[i_mid]), float(t[i1 - 1])))
+
+
+def hat_matrix(vq, bp):
+    """Rows: the controller's piecewise-linear interpolation weights at vq
+    (constant beyond the ends), so g_hat(vq) = hat_matrix(vq, bp) @ g."""
+    vq = np.asarray(vq, float)
+    H = np.zeros((len(vq), len(bp)))
+    for i, v in enumerate(vq):
+        if v <= bp[0]:
+            H[i, 0] = 1.0
+        elif v >= bp[-1]:
+            H[i, -1] = 1.0
+        else:
+            j = int(np.searchsorted(bp, v) - 1)
+            f = (v - bp[j]) / (bp[j + 1] - bp[j])
+            H[i, j] = 1.0 - f
+            H[i, j + 1] = f
+    return H
+
+
+def table_eval(v, tv, tg):
+    """g_hat(v) of a table (as hydroservo.controller.friction_estimate)."""
+    return hat_matrix(np.atleast_1d(v), np.asarray(tv)) @ np.asarray(tg)
+
+
+@dataclass
+class FrictionTable:
+    """The identified friction table g_hat (controller G_TABLE) and its data."""
+
+    v: np.ndarray
+    g: np.ndarray
+    points: list
+    coulomb_pos: float
+    coulomb_neg: float
+
+    def controller_settings(self):
+        """Settings for hydroservo.controller.controller_vector (table_v, table_f)."""
+        return {"table_v": [float(a) for a in self.v], "table_f": [float(a) for a in self.g]}
+
+    def __call__(self, v):
+        return table_eval(v, self.v, self.g)
+
+    def to_csv(self, comments=()):
+        lines = [f"# {c}" for c in comments]
+        lines.append("v,g")
+        lines += [f"{a:.9g},{b:.9g}" for a, b in zip(self.v, self.g)]
+        return "\n".join(lines) + "\n"
+
+
+def _side_breakpoints(pts, n):
+    """n increasing |v| breakpoints for the points of one direction."""
+    speeds = np.array([abs(p.v) for p in pts])
+    lo, hi = speeds.min(), speeds.max()
+    steady = [abs(p.v) for p in pts if p.steady]
+    if hi <= lo * (1 + 1e-9):
+        raise IdentificationError("internal: one speed only")
+    st = min(steady) if steady else None
+    if st is not None and st > lo * 1.2 and hi > st * 1.2 and n == 4:
+        return np.array([lo, st, math.sqrt(st * hi), hi])
+    return np.geomspace(lo, hi, n)
+
+
+def identify_friction(traces, rig, mass=None, n_table=N_TABLE):
+    """Friction-velocity curve (Fig. 6) from constant-command runs -> :class:`FrictionTable`.
+
+    ``traces``: open-loop runs at constant u, both signs, small to large |u|,
+    each started at the stroke end behind it.  Half of the ``n_table``
+    breakpoints go to each direction (see the module docstring).
+    """
+    sigs = [signals(t, rig) for t in _list(traces)]
+    points = [friction_point(s, rig, mass) for s in sigs]
+    half = n_table // 2
+    side_pts = {}
+    for sign, word in ((1, "+x (u > 0)"), (-1, "-x (u < 0)")):
+        pts = [p for p in points if np.sign(p.v) == sign]
+        distinct = np.unique(np.round(np.log([abs(p.v) for p in pts]), 2)) if pts else []
+        if len(distinct) < 2:
+            raise IdentificationError(
+                f"friction table: the curve moving in {word} cannot be identified: "
+                f"{len(pts)} constant-command run(s) with {len(distinct)} distinct speed(s); need "
+                f"at least 2 speeds (a slow and a fast |u|) in each direction")
+        stick = sorted((p for p in pts if not p.steady), key=lambda p: abs(p.v))
+        for p in stick[1:]:
+            p.used = False  # a stick-slip time average is not a point of the slip curve
+        side_pts[sign] = [p for p in pts if p.used]
+    tv = []
+    tg = []
+    for sign in (-1, 1):
+        pts = side_pts[sign]
+        bp = _side_breakpoints(pts, half)
+        speeds = np.array([abs(p.v) for p in pts])
+        gs = np.array([sign * p.g for p in pts])
+        H = hat_matrix(speeds, bp)
+        # a light second-difference penalty keeps the fit defined with few points
+        R = np.diff(np.eye(half), 2, axis=0) * 1e-3
+        g_fit, *_ = np.linalg.lstsq(np.vstack([H, R]), np.concatenate([gs, np.zeros(len(R))]),
+                                    rcond=None)
+        if sign < 0:
+            tv += list(-bp[::-1])
+            tg += list(-g_fit[::-1])
+        else:
+            tv += list(bp)
+            tg += list(g_fit)
+    coulomb = {}
+    for sign in (1, -1):
+        pts = [p for p in side_pts[sign] if p.steady] or side_pts[sign]
+        vmax = max(abs(p.v) for p in pts)
+        plateau = [p for p in pts if abs(p.v) >= 0.5 * vmax]
+        coulomb[sign] = float(np.mean([sign * p.g - rig["viscous"] * abs(p.v) for p in plateau]))
+        if not coulomb[sign] >= 0:
+            raise IdentificationError(
+                f"coulomb_{'pos' if sign > 0 else 'neg'} cannot be identified: the high-speed "
+                f"friction comes out {coulomb[sign]:.4g} N (negative); check the traces' pressures")
+    return FrictionTable(np.array(tv), np.array(tg), points, coulomb[1], coulomb[-1])
+
+
+# --------------------------------------------------------------------------
+# report
+# --------------------------------------------------------------------------
+def change_table(start, identified):
+    """Lines 'parameter  start  identified  change %' for two {key: value} maps."""
+    lines = [f"{'parameter':<12} {'start':>12} {'identified':>12} {'change':>9}"]
+    for k, new in identified.items():
+        old = start[k]
+        pct = 100.0 * (new / old - 1.0) if old != 0 else math.nan
+        lines.append(f"{k:<12} {old:>12.5g} {new:>12.5g} {pct:>+8.2f}%")
+    return lines
