@@ -258,7 +258,7 @@ def load_fmu(path):
     key = (str(path), st.st_mtime_ns, st.st_size)
     if key not in _EXTRACTED:
         try:
-            md = read_model_description(str(path))
+            md = read_model_description(str(path), validate=False)
         except Exception as exc:  # fmpy raises plain Exceptions for broken archives
             raise BenchError(f"{path}: not a readable FMU ({exc})") from None
         if md.coSimulation is None:
@@ -284,12 +284,37 @@ def _fmu_message(raw):
     return None, " ".join(text.split())
 
 
+_LOG_SINK = {}    # instance name -> FmuUnit receiving its log messages
+_LOGGER = []      # the one ctypes logger callback (kept alive)
+
+
+def _dispatch_log(env, instance, status, category, message):
+    name = (instance or b"").decode("utf-8", "replace")
+    entry = (int(status), (category or b"").decode("utf-8", "replace"),
+             (message or b"").decode("utf-8", "replace"))
+    unit = _LOG_SINK.get(name)
+    if unit is not None:
+        unit.log.append(entry)
+    else:
+        _ORPHAN_LOG.append((name,) + entry)
+
+
+_ORPHAN_LOG = []
+
+
+def _c_logger():
+    from fmpy.fmi2 import fmi2CallbackLoggerTYPE
+    if not _LOGGER:
+        _LOGGER.append(fmi2CallbackLoggerTYPE(_dispatch_log))
+    return _LOGGER[0]
+
+
 class FmuUnit:
     """One instantiated FMU with its value references and raw FMI entry points."""
 
-    def __init__(self, name, path, instance_name=None, logging_on=False):
+    def __init__(self, name, path, instance_name=None, logging_on=True):
         from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+                               fmi2CallbackFunctions)
         from fmpy import calloc, free
         from fmpy.logging import addLoggerProxy
 
@@ -303,32 +328,33 @@ class FmuUnit:
         self.instantiated = False
         self.initialized = False
 
-        def logger(env, inst, status, category, message):
-            self.log.append((int(status), (category or b"").decode("utf-8", "replace"),
-                             (message or b"").decode("utf-8", "replace")))
-
+        self.instance_name = instance_name or name
+        _LOG_SINK[self.instance_name] = self
         cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.logger = _c_logger()
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        # fmpy's proxy formats the variadic message; it keeps one Python logger
+        # for the whole process, so messages are dispatched by instance name
         addLoggerProxy(ctypes.byref(cb))
-        self._logger = logger
         self._callbacks = cb
         self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
                              modelIdentifier=md.coSimulation.modelIdentifier,
-                             instanceName=instance_name or name)
+                             instanceName=self.instance_name)
         try:
             self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
         except Exception:
             raise self._error("fmi2Instantiate", 3, "could not be instantiated") from None
         self.instantiated = True
         self.c = self.fmu.component
-        # raw entry points with plain address arguments (no per-call conversions)
+        # Raw entry points with plain address arguments (no per-call conversions).
+        # PYFUNCTYPE keeps the GIL across the call: the FMU's Python code runs
+        # in this interpreter and takes the GIL straight back anyway.
         lib = self.fmu.dll
-        proto_rw = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p,
-                                    ctypes.c_size_t, ctypes.c_void_p)
-        proto_step = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double,
-                                      ctypes.c_double, ctypes.c_int)
+        proto_rw = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p,
+                                     ctypes.c_size_t, ctypes.c_void_p)
+        proto_step = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double,
+                                       ctypes.c_double, ctypes.c_int)
         self.get_real = proto_rw(("fmi2GetReal", lib))
         self.set_real = proto_rw(("fmi2SetReal", lib))
         self.do_step = proto_step(("fmi2DoStep", lib))
@@ -387,6 +413,9 @@ class FmuUnit:
         except Exception as exc:
             raise self._error("initialization", getattr(exc, "status", 3)) from None
         self.initialized = True
+        if any(m[0] >= 2 for m in self.log):
+            # stock pythonfmu reports OK here and fails at the first doStep
+            raise self._error("initialization", max(m[0] for m in self.log))
 
     # -- errors
     def fail(self, status, what, t=None):
@@ -401,8 +430,8 @@ class FmuUnit:
         self.status = max(self.status, status)
         bad = [m for m in self.log if m[0] >= 2] or self.log
         kind, msg = (None, default)
-        if bad:
-            kind, msg = _fmu_message(bad[-1][2])
+        if bad:  # the first error is the cause; later ones are its consequences
+            kind, msg = _fmu_message(bad[0][2])
         cls = getattr(_errors, kind, None) if kind else None
         if not (isinstance(cls, type) and issubclass(cls, BenchError)):
             cls = ParameterError if "initialization" in what or "parameters" in what else BenchError
@@ -414,6 +443,8 @@ class FmuUnit:
     # -- teardown
     def close(self):
         """Terminate (unless the FMU failed fatally) and free the instance."""
+        if _LOG_SINK.get(self.instance_name) is self:
+            del _LOG_SINK[self.instance_name]
         if not self.instantiated:
             return
         self.instantiated = False
@@ -554,7 +585,8 @@ class FmuLoop:
                 tu.fail(s, "fmi2DoStep", t)
 
     def _loop_timed(self, work, times, Ts):
-        """As _loop, timing each FMU's share (doStep + its set/get calls)."""
+        """As _loop, timing each FMU's share (doStep + the set/get calls addressed
+        to it) per step: returns {name: array of ns per step}."""
         clock = _time.perf_counter_ns
         tu, pu, cu = self.traj, self.plant, self.ctrl
         tc, pc, cc = tu.c, pu.c, cu.c
@@ -567,9 +599,10 @@ class FmuLoop:
         base = work.ctypes.data
         o_t, o_p, o_in, o_c = 8 * self.t_off, 8 * self.p_off, 8 * self.in_off, 8 * self.c_off
         last = len(times) - 1
-        nt = np_ = nc = 0
+        ns = [[0, 0, 0] for _ in times]
         for k, t in enumerate(times):
             row = base + k * stride
+            acc = ns[k]
             a = clock()
             s = tu.get_real(tc, t_vr, t_n, row + o_t)
             b = clock()
@@ -585,9 +618,9 @@ class FmuLoop:
             d = clock()
             if s1 or s2 or s3:
                 cu.fail(max(s1, s2, s3), "controller set/doStep/get", t)
-            nt += b - a
-            np_ += c - b
-            nc += d - c
+            acc[0] = b - a
+            acc[1] = c - b
+            acc[2] = d - c
             if k == last:
                 break
             a = clock()
@@ -600,10 +633,10 @@ class FmuLoop:
             c = clock()
             if s:
                 tu.fail(s, "fmi2DoStep", t)
-            np_ += b - a
-            nt += c - b
-        return {tu.name: nt * 1e-9, pu.name: np_ * 1e-9, cu.name: nc * 1e-9,
-                "steps": len(times)}
+            acc[1] += b - a
+            acc[0] += c - b
+        arr = np.array(ns[:last], dtype=float)  # full steps only
+        return {tu.name: arr[:, 0], pu.name: arr[:, 1], cu.name: arr[:, 2]}
 
     def close(self):
         for u in reversed(self.units):

@@ -69,6 +69,31 @@ def step_loop(exp):
     return out
 
 
+def step_loop_parts(exp):
+    """Per-sample ns of each part of :func:`step_loop` (evaluate, control, Plant.step)."""
+    clock = time.perf_counter_ns
+    plant = Plant(exp.P, exp.Ts, exp.n_sub, x0=exp.y0[0], v0=exp.y0[1], p1_0=exp.y0[2],
+                  p2_0=exp.y0[3])
+    Pc, Pt = exp.Pc, exp.Pt
+    cs = ctl.new_state()
+    ref = np.zeros(traj.N_OUT)
+    evaluate, control = traj.evaluate, ctl.control
+    step, outputs = plant.step, plant.outputs
+    Ts = exp.Ts
+    ns = np.zeros((exp.n, 3))
+    for k in range(exp.n):
+        a = clock()
+        evaluate(k * Ts, Pt, ref)
+        b = clock()
+        x, v, p1, p2, F = outputs()
+        u = control(x, p1, p2, ref, Pc, cs)
+        c = clock()
+        step(u)
+        d = clock()
+        ns[k] = (b - a, c - b, d - c)
+    return ns
+
+
 def _median_time(fn, repeats):
     times = []
     result = None
@@ -98,6 +123,10 @@ def measure(repeats=5, rig=None, fmu_dir=None, duration=PERF_DURATION):
     res["step_loop_max_rel_diff"] = float(np.max(np.abs(sl[:, 1:] - np.column_stack(
         [ref["u"], ref["x"], ref["p1"], ref["p2"]])) / np.max(np.abs(sl[:, 1:]), axis=0)))
 
+    parts = step_loop_parts(exp)
+    res["step_loop_parts_us_median"] = dict(zip(("evaluate", "control", "Plant.step"),
+                                                (float(v) for v in np.median(parts, axis=0) * 1e-3)))
+
     # the FMUs: warm-up run, then repeats of the loop alone
     fmi_times = []
     rec = None
@@ -123,8 +152,8 @@ def measure(repeats=5, rig=None, fmu_dir=None, duration=PERF_DURATION):
     finally:
         loop.close()
     ft = timed.meta["fmu_time"]
-    steps = ft.pop("steps")
-    res["per_fmu_us"] = {name: 1e6 * t / steps for name, t in ft.items()}
+    res["per_fmu_us"] = {name: float(np.mean(ns)) * 1e-3 for name, ns in ft.items()}
+    res["per_fmu_us_median"] = {name: float(np.median(ns)) * 1e-3 for name, ns in ft.items()}
     res["timed_wall"] = timed.meta["wall_time"]
 
     res["rt_factor"] = sim_time / res["fmi"]
@@ -146,10 +175,13 @@ def report(res):
         f"{res['timed_wall']:.3f} s):",
     ]
     for name, v in res["per_fmu_us"].items():
-        lines.append(f"    {name:<20s} {v:7.1f} us per step")
+        lines.append(f"    {name:<20s} {v:7.1f} us per step (mean), "
+                     f"{res['per_fmu_us_median'][name]:7.1f} (median)")
     lines += [
         f"Python step loop (Plant.step, control, evaluate; no FMI): {res['step_loop']:.3f} s"
         f"  ({us(res['step_loop']):.1f} us per sample)",
+        "  per part (median): " + ", ".join(f"{k} {v:.1f} us" for k, v in
+                                            res["step_loop_parts_us_median"].items()),
         f"compiled loop (closed_loop.simulate):                      {res['compiled']:.4f} s"
         f"  ({us(res['compiled']):.2f} us per sample)",
         "",
