@@ -196,6 +196,10 @@ def substep(y, mode, u, P, h, w, ynew):
             y[V] = 0.0
             if bound >= 0.0:
                 y[X] = bound
+            else:
+                # a velocity reversal located right at a stop: the root's
+                # tolerance may leave x a hair outside [0, stroke]
+                y[X] = min(max(y[X], 0.0), P[STROKE])
             mode = mode_at_rest(P[A1] * y[P1] - P[A2] * y[P2], y[X], P)
             t_left = t_left * (1.0 - theta)
             if t_left <= 1e-13:
