@@ -329,12 +329,14 @@ def identify_valve_and_beta(traces, rig, filter_length=FILTER_LENGTH, dp_min=DP_
         D = np.concatenate([m for m, _ in rows[side]])
         y = np.concatenate([b for _, b in rows[side]])
         stacked[side] = (D, y)
-        theta, *_ = _solve(D, y)
+        theta, Ds_side, scale_side, res_side = _solve(D, y)
+        se_side = _stderr(Ds_side, scale_side, res_side, L)
         if not theta[0] > 0:
             raise IdentificationError(
                 f"beta cannot be identified from side {side} of {names}: the fit gives "
                 f"1/beta = {theta[0]:.3g} 1/Pa (not positive); the pressure dynamics are not excited")
         side_fits[side] = dict(zip(("beta",) + SIDE_UNKNOWNS[side][1:], (1.0 / theta[0], *theta[1:])))
+        side_fits[side]["rel_stderr_beta"] = float(se_side[0] / theta[0])
     D1, y1 = stacked[1]
     D2, y2 = stacked[2]
     D = np.zeros((len(y1) + len(y2), 5))
@@ -346,7 +348,8 @@ def identify_valve_and_beta(traces, rig, filter_length=FILTER_LENGTH, dp_min=DP_
     theta, Ds, scale, res = _solve(D, y)
     se = _stderr(Ds, scale, res, L)
     keys = ("beta", "c1", "c2", "c3", "c4")
-    rel = {"beta": float(se[0] / abs(theta[0]))}
+    rel = {"beta": float(se[0] / abs(theta[0])),
+           "beta_side1": side_fits[1]["rel_stderr_beta"], "beta_side2": side_fits[2]["rel_stderr_beta"]}
     for i, k in enumerate(keys[1:], start=1):
         rel[k] = float(se[i] / abs(theta[i])) if theta[i] != 0 else math.inf
     for k in keys:
@@ -539,10 +542,12 @@ def identify_friction(traces, rig, mass=None, n_table=N_TABLE):
         speeds = np.array([abs(p.v) for p in pts])
         gs = np.array([sign * p.g for p in pts])
         H = hat_matrix(speeds, bp)
-        # a light second-difference penalty keeps the fit defined with few points
-        R = np.diff(np.eye(half), 2, axis=0) * 1e-3
-        g_fit, *_ = np.linalg.lstsq(np.vstack([H, R]), np.concatenate([gs, np.zeros(len(R))]),
-                                    rcond=None)
+        # breakpoints with no point under their hat are not fitted but lie on the
+        # straight line through their fitted neighbours
+        fit = H.sum(axis=0) > 1e-9
+        g_fit = np.zeros(half)
+        g_fit[fit], *_ = np.linalg.lstsq(H[:, fit], gs, rcond=None)
+        g_fit[~fit] = np.interp(bp[~fit], bp[fit], g_fit[fit])
         if sign < 0:
             tv += list(-bp[::-1])
             tg += list(-g_fit[::-1])

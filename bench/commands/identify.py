@@ -1,0 +1,135 @@
+"""python -m bench identify: the paper's parameter identification from traces.
+
+Sine-sweep traces (u varying through both signs) give beta and c1..c4 by the
+least squares of eqs. (19)-(21); constant-command traces (one constant u
+each, started at a stroke end) give the friction-velocity curve of Fig. 6,
+the controller's 8-point table and the Coulomb levels.  Writes the
+identified rig (layout of nominal.toml) and, when there are constant-command
+traces, the table beside it as RIG.friction.csv (columns v, g), both
+atomically, and prints identified against starting values.
+"""
+import os
+import tempfile
+from pathlib import Path
+
+NAME = "identify"
+HELP = ("identify beta, c1..c4 (open-loop sine sweeps) and the friction table "
+        "(constant-command runs) from traces; write the identified rig")
+
+
+def add_arguments(p):
+    p.add_argument("traces", nargs="+", metavar="TRACE.csv",
+                   help="sine-sweep and/or constant-command traces (shared/data/FORMAT.md)")
+    p.add_argument("--rig", default=None, help="starting rig TOML (default: shipped nominal)")
+    p.add_argument("--out", required=True, metavar="RIG.toml", help="identified rig to write")
+    p.add_argument("--filter-length", type=int, default=None,
+                   help="Hann FIR taps applied to both sides of the regression (default 21)")
+    p.add_argument("--dp-min", type=float, default=None,
+                   help="smallest orifice pressure drop used, Pa (default 2e5: outside the laminar region)")
+
+
+def friction_path(out):
+    """RIG.friction.csv beside RIG.toml."""
+    out = Path(out)
+    return out.with_name(out.stem + ".friction.csv")
+
+
+def atomic_write(path, text):
+    """Write text to path through a temporary file renamed over it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def run(args):
+    from hydroservo.errors import BenchError
+    from hydroservo.rig import load_rig
+
+    from bench import identification as ident
+    from bench.traces import read_trace
+
+    rig = load_rig(args.rig)
+    sweeps, constants = [], []
+    for path in args.traces:
+        tr = read_trace(path, supply_pressure=rig["ps"])
+        sig = ident.signals(tr, rig, name=str(path))
+        (constants if ident.constant_command(sig) is not None else sweeps).append(sig)
+    kw = {}
+    if args.filter_length is not None:
+        if args.filter_length < 1:
+            raise BenchError(f"identify: --filter-length {args.filter_length} must be >= 1")
+        kw["filter_length"] = args.filter_length
+    if args.dp_min is not None:
+        if not args.dp_min > 0:
+            raise BenchError(f"identify: --dp-min {args.dp_min} must be > 0 Pa")
+        kw["dp_min"] = args.dp_min
+
+    changes = {}
+    notes = []
+    res = table = None
+    if sweeps:
+        res = ident.identify_valve_and_beta(sweeps, rig, **kw)
+        changes.update(res.values())
+    else:
+        notes.append("no sine-sweep trace (all have a constant u): beta and c1..c4 kept from the starting rig")
+    if constants:
+        table = ident.identify_friction(constants, rig)
+        changes.update(coulomb_pos=table.coulomb_pos, coulomb_neg=table.coulomb_neg)
+    else:
+        notes.append("no constant-command trace: friction kept from the starting rig, no friction table written")
+    new = rig.with_values(**changes)
+
+    out = Path(args.out)
+    header = [f"# Rig identified by 'python -m bench identify' from {rig.source}",
+              f"# traces: {', '.join(str(p) for p in args.traces)}"]
+    if res is not None:
+        header.append(f"# beta side 1 {res.beta_side1:.6g} Pa, side 2 {res.beta_side2:.6g} Pa, "
+                      f"joint {res.beta:.6g} Pa (Hann {res.filter_length} taps, dp_min {res.dp_min:g} Pa)")
+    atomic_write(out, "\n".join(header) + "\n\n" + new.to_toml())
+    fpath = None
+    if table is not None:
+        fpath = friction_path(out)
+        atomic_write(fpath, table.to_csv([
+            f"friction table g_hat(v) for the controller's G_TABLE (v m/s, g N), from {len(constants)} "
+            f"constant-command run(s); constant beyond the end points"]))
+
+    print(f"starting rig: {rig.source}")
+    print(f"traces: {len(sweeps)} sine sweep(s), {len(constants)} constant-command run(s)")
+    for n in notes:
+        print(f"note: {n}")
+    if res is not None:
+        print(f"valve/beta: {res.samples['side1']} + {res.samples['side2']} filtered rows "
+              f"(Hann {res.filter_length} taps, dp_min {res.dp_min:g} Pa); relative residual "
+              f"side 1 {res.residual['side1']:.2e}, side 2 {res.residual['side2']:.2e}")
+        print(f"beta: side 1 {res.beta_side1:.6g} Pa, side 2 {res.beta_side2:.6g} Pa, "
+              f"joint {res.beta:.6g} Pa (relative s.e. {100 * res.rel_stderr['beta']:.3f} %)")
+    if table is not None:
+        print("friction points (stick-slip runs are time averages; only the slowest one per "
+              "direction is used):")
+        print(f"  {'u':>8} {'v m/s':>10} {'g N':>9}  state")
+        for p in sorted(table.points, key=lambda p: p.v):
+            state = ("steady" if p.steady else "stick-slip") + ("" if p.used else " (not used)")
+            print(f"  {p.u:>+8.4f} {p.v:>+10.5f} {p.g:>+9.1f}  {state}")
+        print("friction table: " + ", ".join(f"({v:+.4f}, {g:+.0f})" for v, g in zip(table.v, table.g)))
+    start = {k: rig[k] for k in changes}
+    for line in ident.change_table(start, {k: new[k] for k in changes}):
+        print(line)
+    print(f"rig:            {out}")
+    if fpath is not None:
+        print(f"friction table: {fpath}")
+    return 0
