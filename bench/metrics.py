@@ -156,8 +156,9 @@ def evaluate(rec, scenario, names, settle=None, band_frac=0.02, abs_band=0.0):
     ``settle`` (s): samples before it are left out of peak/RMS errors and of
     the sine fit (default: 0 for errors; one period, at least 0.5 s, for
     the sine fit).  Settling: worst over the moves, each window running to
-    the start of the next move (or the end).  A metric that does not apply
-    to the scenario is None.
+    the start of the next move (or the end), over the moves that end inside
+    the record.  A metric that does not apply to the scenario (or to a
+    record too short for it) is None.
     """
     rec = np.asarray(rec, dtype=float)
     t = rec[:, COL["time"]]
@@ -183,7 +184,10 @@ def evaluate(rec, scenario, names, settle=None, band_frac=0.02, abs_band=0.0):
             fn = peak_error if name == "peak_force_error" else rms_error
             out[name] = fn(eF, t, t0)
         elif name == "settling_time":
-            moves = [tuple(m) for m in scenario.spec["moves"]]
+            moves = [tuple(m) for m in scenario.spec["moves"] if m[0] + m[2] < t[-1]]
+            if not moves:  # no move ends inside the record
+                out[name] = None
+                continue
             worst = 0.0
             for i, (tm, d, T) in enumerate(moves):
                 t_stop = moves[i + 1][0] if i + 1 < len(moves) else None
