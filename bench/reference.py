@@ -1,0 +1,491 @@
+"""Reference solutions of the scenarios, independent of the fixed-step RK4.
+
+The closed loop of a scenario is re-run with the same sampled-data master
+scheme as every other runner (docs/INTERFACES.md, "Sampled-data
+convention": Gauss-Seidel trajectory -> controller -> plant, zero-order
+hold, u_k computed from the samples at t_k and held over [t_k, t_k+1)),
+but the plant is integrated by scipy's ``solve_ivp`` (Radau, rtol 1e-10,
+per-component absolute tolerances) instead of the core's RK4 sub-steps.
+
+Only the physics right-hand side is shared with the core
+(:func:`hydroservo.plant.rhs`); the friction modes are handled here, with
+``solve_ivp`` terminal events:
+
+- sliding (mode +-1): the velocity crossing zero (-> at rest, the new mode
+  from :func:`hydroservo.friction.mode_at_rest`) and the piston reaching an
+  end stop (inelastic impact: x = bound, v = 0, then at rest);
+- stuck (mode 0): the fluid force leaving the breakaway band of
+  :func:`hydroservo.friction.stick_band` (-> sliding in the direction of
+  the force, from v = 0).
+
+After an event the integration restarts in the new mode from the event
+instant.  The valve command is saturated to +-u_max as
+:func:`hydroservo.plant.advance` does.
+
+References are stored in the fmi-cross-check layout under
+``bench/references/``: ``<name>_ref.csv`` (time and :data:`STORED`
+columns), ``<name>_ref.opt`` (StartTime, StopTime, StepSize, RelTol),
+``<name>_ref.json`` (master scheme, solver, tolerances, rig, scenario) and,
+for scenarios driven by an external command signal, ``<name>_in.csv``.
+"""
+import datetime as _dt
+import json
+import math
+import time as _time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from hydroservo import closed_loop, plant
+from hydroservo.controller import N_CSTATE, S_FD, S_VHAT, control
+from hydroservo.errors import ScenarioError, TraceError
+from hydroservo.friction import mode_at_rest, stick_band
+from hydroservo.parameters import A1, A2, STROKE, U_MAX
+from hydroservo.rig import nominal_rig
+from hydroservo.trajectory import evaluate
+
+from .scenarios import load_scenarios
+
+#: Directory of the stored references.
+REFERENCE_DIR = Path(__file__).with_name("references")
+
+#: Columns of a reference record: those of closed_loop.simulate, plus the mode.
+COLUMNS = closed_loop.COLUMNS + ("mode",)
+_C = {c: i for i, c in enumerate(COLUMNS)}
+
+#: Variables stored in the reference CSV files (after ``time``).
+STORED = ("x", "v", "p1", "p2", "F", "u")
+
+#: Default solver settings of the reference.
+METHOD = "Radau"
+RTOL = 1e-10
+#: Absolute tolerances per state component: x [m], v [m/s], p1, p2 [Pa].
+ATOL = (1e-12, 1e-9, 1e-3, 1e-3)
+
+#: Scenarios with a P-controller variant stored as well (name + "_p").
+P_VARIANTS = ("step_rise_0.15s", "step_rise_0.11s", "path")
+
+#: Record columns a runner's trace is compared on, by stored variable.
+#: ("x" of the record is the measured position; without sensor effects it
+#: is the true one.)
+RECORD_COLUMN = {"x": "x_true", "v": "v", "p1": "p1_true", "p2": "p2_true", "F": "F", "u": "u"}
+
+MASTER_SCHEME = ("Gauss-Seidel trajectory -> controller -> plant, master step Ts; "
+                 "zero-order hold: u_k computed by the controller from the plant outputs "
+                 "and the trajectory at t_k is applied over [t_k, t_k+1); row k holds the "
+                 "samples at t_k and u_k; sensors exact (no quantisation, noise or delay)")
+
+
+# ----------------------------------------------------------------------------- cases
+@dataclass(frozen=True)
+class Case:
+    """One reference case: a scenario run with one controller on a rig."""
+
+    name: str
+    scenario: object
+    controller: str
+
+    def setup(self, rig=None):
+        """The core's vectors for this case: dict P, Pc, Pt, y0, mode0, n, Ts, n_sub."""
+        rig = nominal_rig() if rig is None else rig
+        P = rig.plant_vector()
+        Ts = rig.Ts
+        y0 = self.scenario.initial_state(P)
+        return dict(P=P, Pc=self.scenario.controller_vector(rig, self.controller),
+                    Pt=self.scenario.trajectory_vector(), y0=y0,
+                    mode0=int(mode_at_rest(P[A1] * y0[2] - P[A2] * y0[3], y0[0], P)),
+                    n=self.scenario.n_samples(Ts), Ts=Ts, n_sub=plant.substeps(P, Ts),
+                    rig_source=rig.source)
+
+    @property
+    def has_input(self):
+        """True for cases driven by an external command signal u_ref."""
+        spec = self.scenario.spec
+        return any(float(spec.get(k, 0.0)) != 0.0 for k in ("u_off", "u_amp", "u_prbs"))
+
+
+def cases():
+    """All reference cases by name: every scenario with its default controller,
+    and P-controller variants (``<name>_p``) of the step and path scenarios."""
+    out = {}
+    for name, sc in load_scenarios().items():
+        out[name] = Case(name, sc, sc.controller)
+        if name in P_VARIANTS:
+            out[name + "_p"] = Case(name + "_p", sc, "p")
+    return out
+
+
+def get_case(name):
+    allc = cases()
+    if name not in allc:
+        raise ScenarioError(f"unknown reference '{name}'; known: {', '.join(allc)}")
+    return allc[name]
+
+
+# ----------------------------------------------------------------------------- solver
+class _Stats:
+    def __init__(self):
+        self.nfev = 0
+        self.njev = 0
+        self.events = {"stop_slip": 0, "end_stop": 0, "breakaway": 0, "rest_again": 0}
+
+
+def _event(fn, direction):
+    fn.terminal = True
+    fn.direction = direction
+    return fn
+
+
+def integrate_period(y, mode, u, P, t0, t1, rtol=RTOL, atol=ATOL, method=METHOD, stats=None):
+    """Integrate the plant from (y, mode) over [t0, t1] with command u held.
+
+    ``u`` is saturated to +-u_max here (as plant.advance does).  Returns the
+    new (y, mode); y is a fresh array.
+    """
+    um = P[U_MAX]
+    u = float(min(max(u, -um), um))
+    y = np.array(y, dtype=float)
+    mode = int(mode)
+    t = t0
+    n_events = 0
+    atol = np.asarray(atol, dtype=float)
+    while t1 - t > 1e-14 * max(1.0, abs(t1)):
+        m = mode
+
+        def f(_t, yy, m=m):
+            dy = np.empty(yy.shape[0])
+            plant.rhs(np.ascontiguousarray(yy), m, u, P, dy)
+            return dy
+
+        kinds = []
+        evs = []
+        if m != 0:
+            evs.append(_event(lambda _t, yy: yy[1], -float(m)))
+            kinds.append("stop_slip")
+            if m < 0:
+                evs.append(_event(lambda _t, yy: yy[0], -1.0))
+                kinds.append("end_stop_lo")
+            else:
+                evs.append(_event(lambda _t, yy: yy[0] - P[STROKE], 1.0))
+                kinds.append("end_stop_hi")
+        else:
+            lo, hi = stick_band(y[0], P)
+            if math.isfinite(hi):
+                evs.append(_event(lambda _t, yy, hi=hi: P[A1] * yy[2] - P[A2] * yy[3] - hi, 1.0))
+                kinds.append("break_pos")
+            if math.isfinite(lo):
+                evs.append(_event(lambda _t, yy, lo=lo: P[A1] * yy[2] - P[A2] * yy[3] - lo, -1.0))
+                kinds.append("break_neg")
+        sol = solve_ivp(f, (t, t1), y, method=method, rtol=rtol, atol=atol,
+                        events=evs or None)
+        if stats is not None:
+            stats.nfev += sol.nfev
+            stats.njev += sol.njev
+        if sol.status < 0:
+            raise TraceError(f"reference solver failed at t = {t:.6g} s: {sol.message}")
+        if sol.status == 0:
+            y = sol.y[:, -1].copy()
+            t = t1
+            break
+        # a terminal event: the earliest one
+        te, k = min((sol.t_events[i][0], i) for i in range(len(evs)) if len(sol.t_events[i]))
+        y = sol.y_events[k][0].copy()
+        kind = kinds[k]
+        n_events += 1
+        if n_events > 1000:
+            raise TraceError(f"reference solver: more than 1000 mode events in one period at t = {t:.6g} s")
+        if kind.startswith("break"):
+            y[1] = 0.0
+            mode = 1 if kind == "break_pos" else -1
+            if stats is not None:
+                stats.events["breakaway"] += 1
+        else:
+            if kind == "end_stop_lo":
+                y[0] = 0.0
+            elif kind == "end_stop_hi":
+                y[0] = P[STROKE]
+            y[1] = 0.0
+            new = int(mode_at_rest(P[A1] * y[2] - P[A2] * y[3], y[0], P))
+            if stats is not None:
+                key = "end_stop" if kind.startswith("end") else "stop_slip"
+                if te <= t:
+                    key = "rest_again"
+                stats.events[key] += 1
+            if te <= t and new == mode:
+                # released but pushed straight back, and at rest the force
+                # still says "slide": cannot happen with g continuous at 0
+                raise TraceError(f"reference solver: stuck in mode {mode} at t = {t:.9g} s")
+            mode = new
+        t = te
+    return y, mode
+
+
+def solve_reference(P, Pc, Pt, y0, mode0, n, Ts, rtol=RTOL, atol=ATOL, method=METHOD,
+                    progress=None, stats=None):
+    """The closed loop of n samples on the reference solver: record (n, len(COLUMNS)).
+
+    Same master scheme and columns as hydroservo.closed_loop.simulate (sensors
+    exact), plus the friction mode at each sample.
+    """
+    P = np.asarray(P, dtype=float)
+    Pc = np.asarray(Pc, dtype=float)
+    Pt = np.asarray(Pt, dtype=float)
+    y = np.array(y0, dtype=float)
+    mode = int(mode0)
+    cs = np.zeros(N_CSTATE)
+    ref = np.zeros(7)
+    rec = np.empty((n, len(COLUMNS)))
+    for k in range(n):
+        t = k * Ts
+        evaluate(t, Pt, ref)
+        u = control(y[0], y[2], y[3], ref, Pc, cs)
+        r = rec[k]
+        r[0] = t
+        r[1] = u
+        r[2], r[3], r[4] = y[0], y[2], y[3]
+        r[5], r[6], r[7], r[8] = y[0], y[1], y[2], y[3]
+        r[9] = P[A1] * y[2] - P[A2] * y[3]
+        r[10:17] = ref
+        r[17] = cs[S_VHAT]
+        r[18] = cs[S_FD]
+        r[19] = mode
+        if k + 1 < n:
+            y, mode = integrate_period(y, mode, u, P, t, (k + 1) * Ts, rtol, atol, method, stats)
+        if progress is not None:
+            progress(k)
+    return rec
+
+
+def run_rk4(setup):
+    """The same case on the core's RK4 closed loop (closed_loop.simulate)."""
+    return closed_loop.simulate(setup["P"], setup["Pc"], setup["Pt"], setup["y0"], setup["mode0"],
+                                setup["n"], setup["Ts"], setup["n_sub"])
+
+
+def compare_records(rec_ref, rec_other):
+    """Max |difference| of x, v, p1, p2, F, u between a reference record and a
+    closed_loop record (or another reference record)."""
+    out = {}
+    for var, col in RECORD_COLUMN.items():
+        a = rec_ref[:, _C[col]]
+        b = rec_other[:, closed_loop.COLUMNS.index(col)]
+        out[var] = float(np.max(np.abs(a - b)))
+    return out
+
+
+# ----------------------------------------------------------------------------- storage
+@dataclass
+class Reference:
+    """A stored reference: its arrays by variable name (incl. ``time``),
+    the .opt settings and the metadata."""
+
+    name: str
+    data: dict
+    opt: dict
+    meta: dict
+    path: Path
+
+    @property
+    def time(self):
+        return self.data["time"]
+
+    @property
+    def variables(self):
+        return [k for k in self.data if k != "time"]
+
+
+def _paths(name, directory):
+    d = Path(directory)
+    return dict(csv=d / f"{name}_ref.csv", opt=d / f"{name}_ref.opt",
+                json=d / f"{name}_ref.json", inp=d / f"{name}_in.csv")
+
+
+def write_reference(name, rec, setup, case, directory=REFERENCE_DIR, extra=None):
+    """Write the fmi-cross-check files of one reference record."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    p = _paths(name, directory)
+    cols = ["time"] + list(STORED)
+    arr = np.column_stack([rec[:, 0]] + [rec[:, _C[RECORD_COLUMN[v]]] for v in STORED])
+    header = ",".join(f'"{c}"' for c in cols)
+    np.savetxt(p["csv"], arr, fmt="%.10g", delimiter=",", header=header, comments="")
+    Ts = setup["Ts"]
+    stop = (setup["n"] - 1) * Ts
+    p["opt"].write_text(f"StartTime, 0.0\nStopTime, {stop:.10g}\nStepSize, {Ts:.10g}\n"
+                        f"RelTol, {RTOL:g}\n", encoding="utf-8")
+    if case.has_input:
+        uref = rec[:, _C["u_ref"]]
+        np.savetxt(p["inp"], np.column_stack([rec[:, 0], uref]), fmt="%.10g", delimiter=",",
+                   header='"time","u_ref"', comments="")
+    elif p["inp"].exists():
+        p["inp"].unlink()
+    meta = dict(
+        name=name, scenario=case.scenario.name, controller=case.controller,
+        description=case.scenario.description,
+        master=MASTER_SCHEME, step_size=Ts, samples=int(setup["n"]),
+        solver=dict(integrator=f"scipy.integrate.solve_ivp ({METHOD})", scipy=_scipy_version(),
+                    rtol=RTOL, atol=dict(zip(("x", "v", "p1", "p2"), ATOL)),
+                    atol_units=dict(x="m", v="m/s", p1="Pa", p2="Pa"),
+                    friction="terminal events: v = 0 and end stops while sliding (end stop: "
+                             "x = bound, v = 0), breakaway band edges while stuck; restart "
+                             "in the new mode (hydroservo.friction.stick_band/mode_at_rest)",
+                    rhs="hydroservo.plant.rhs", saturation="u clipped to +-u_max"),
+        rig=_rig_label(setup["rig_source"]),
+        rig_parameters="nominal rig, effects off (hydroservo.rig.nominal_rig())",
+        columns=dict(zip(cols, ["s", "m", "m/s", "Pa", "Pa", "N", "1"])),
+        input_file=p["inp"].name if case.has_input else None,
+        generated=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    )
+    if extra:
+        meta.update(extra)
+    p["json"].write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+    return p
+
+
+def _rig_label(source):
+    """The rig source relative to the package (no machine-specific paths)."""
+    p = Path(str(source))
+    if p.name == "nominal.toml" and p.parent.name == "hydroservo":
+        return "hydroservo/nominal.toml (hydroservo.rig.nominal_rig())"
+    return str(source)
+
+
+def _scipy_version():
+    import scipy
+    return scipy.__version__
+
+
+def read_opt(path):
+    """The key, value pairs of a fmi-cross-check .opt file (values as float)."""
+    out = {}
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        if not line.strip():
+            continue
+        key, _, val = line.partition(",")
+        out[key.strip()] = float(val)
+    return out
+
+
+def read_csv(path):
+    """A CSV trace with a quoted header: {column: array}."""
+    path = Path(path)
+    with path.open(encoding="utf-8") as fh:
+        header = fh.readline()
+    names = [h.strip().strip('"') for h in header.strip().split(",")]
+    arr = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    if arr.shape[1] != len(names):
+        raise TraceError(f"{path}: {arr.shape[1]} columns but {len(names)} names in the header")
+    return {n: arr[:, i] for i, n in enumerate(names)}
+
+
+def load_reference(name, directory=REFERENCE_DIR):
+    """The stored reference ``name``; TraceError if it is missing or inconsistent."""
+    p = _paths(name, directory)
+    if not p["csv"].exists():
+        raise TraceError(f"no stored reference '{name}' in {directory} "
+                         f"(run: python -m bench reference --regenerate --only {name})")
+    data = read_csv(p["csv"])
+    opt = read_opt(p["opt"])
+    meta = json.loads(p["json"].read_text(encoding="utf-8")) if p["json"].exists() else {}
+    t = data.get("time")
+    if t is None or len(t) < 2:
+        raise TraceError(f"{p['csv']}: no time column or fewer than 2 rows")
+    if abs(t[0] - opt["StartTime"]) > 1e-9 or abs(t[-1] - opt["StopTime"]) > 1e-9:
+        raise TraceError(f"{p['csv']}: time {t[0]:g}..{t[-1]:g} s does not match "
+                         f"{p['opt'].name} ({opt['StartTime']:g}..{opt['StopTime']:g} s)")
+    return Reference(name, data, opt, meta, p["csv"])
+
+
+def stored_references(directory=REFERENCE_DIR):
+    """Names of the stored references (files ``*_ref.csv``), sorted."""
+    d = Path(directory)
+    if not d.exists():
+        return []
+    return sorted(p.name[:-len("_ref.csv")] for p in d.glob("*_ref.csv"))
+
+
+# ----------------------------------------------------------------------------- predictability
+#: A loop is "predictable" up to the first sample where two converged-looking
+#: numerical solutions differ by more than this share of the tube half-width.
+HORIZON_FRACTION = 0.1
+#: The looser reference used for the predictability test.
+LOOSE_RTOL = 1e-8
+LOOSE_ATOL = tuple(100.0 * a for a in ATOL)
+
+
+def _stored(rec, columns):
+    return {v: rec[:, columns.index(RECORD_COLUMN[v])] for v in STORED}
+
+
+def first_divergence(ref_vars, a_vars, b_vars, time, fraction=HORIZON_FRACTION):
+    """First time at which traces a and b differ by more than ``fraction`` of
+    the tube half-width of the reference, in any stored variable (None: never).
+    Returns (time, variable)."""
+    from .tube import FLOORS, REL_TOL
+    best = (None, None)
+    for v in STORED:
+        dy = REL_TOL * float(np.ptp(ref_vars[v])) + FLOORS[v]
+        bad = np.abs(a_vars[v] - b_vars[v]) > fraction * dy
+        if bad.any():
+            t = float(time[int(np.argmax(bad))])
+            if best[0] is None or t < best[0]:
+                best = (t, v)
+    return best
+
+
+def predictability(setup, rec, rk4=None):
+    """How long the loop is reproducible by numerical integration at all.
+
+    Compares two pairs of independent solutions: the reference against a
+    100x looser Radau solution, and RK4 at n_sub against RK4 at 2*n_sub.
+    Where the closed loop is exponentially sensitive (stick-slip hunting of
+    a position loop at rest) both pairs part after some time, however
+    accurate; after that instant, the "horizon", only loose checks make sense.
+    Returns a dict (horizon None when the whole run is predictable).
+    """
+    loose = solve_reference(setup["P"], setup["Pc"], setup["Pt"], setup["y0"], setup["mode0"],
+                            setup["n"], setup["Ts"], rtol=LOOSE_RTOL, atol=LOOSE_ATOL)
+    rk4 = run_rk4(setup) if rk4 is None else rk4
+    s2 = dict(setup, n_sub=2 * setup["n_sub"])
+    rk4b = run_rk4(s2)
+    ref_v = _stored(rec, COLUMNS)
+    t = rec[:, 0]
+    t1, v1 = first_divergence(ref_v, ref_v, _stored(loose, COLUMNS), t)
+    t2, v2 = first_divergence(ref_v, _stored(rk4, closed_loop.COLUMNS),
+                              _stored(rk4b, closed_loop.COLUMNS), t)
+    times = [x for x in (t1, t2) if x is not None]
+    horizon = min(times) if times else None
+    return dict(horizon=horizon, fraction_of_tube=HORIZON_FRACTION,
+                radau_vs_looser_radau=dict(t=t1, variable=v1, rtol=(RTOL, LOOSE_RTOL)),
+                rk4_nsub_vs_2nsub=dict(t=t2, variable=v2))
+
+
+def generate(name, directory=REFERENCE_DIR, rig=None, progress=None, compare=True):
+    """Compute and store one reference; returns (paths, summary dict)."""
+    case = get_case(name)
+    setup = case.setup(rig)
+    stats = _Stats()
+    t0 = _time.perf_counter()
+    rec = solve_reference(setup["P"], setup["Pc"], setup["Pt"], setup["y0"], setup["mode0"],
+                          setup["n"], setup["Ts"], progress=progress, stats=stats)
+    wall = _time.perf_counter() - t0
+    summary = dict(wall_s=round(wall, 2), nfev=stats.nfev, njev=stats.njev, events=stats.events)
+    extra = {}
+    if compare:
+        rk4 = run_rk4(setup)
+        diff = compare_records(rec, rk4)
+        summary["rk4_n_sub"] = setup["n_sub"]
+        summary["rk4_max_abs_diff"] = {k: float(f"{v:.4g}") for k, v in diff.items()}
+        pred = predictability(setup, rec, rk4)
+        h = pred["horizon"]
+        if h is not None:
+            keep = rec[:, 0] <= h + 1e-12
+            d = compare_records(rec[keep], rk4[keep])
+            summary["rk4_max_abs_diff_until_horizon"] = {k: float(f"{v:.4g}") for k, v in d.items()}
+        extra["predictability"] = pred
+        extra["predictable_until"] = h
+    extra["solver_stats"] = summary
+    paths = write_reference(name, rec, setup, case, directory, extra=extra)
+    return paths, summary
