@@ -691,18 +691,6 @@ def _sources():
     return files
 
 
-def stale_fmus(fmu_dir=None, names=FMU_NAMES):
-    """Names of the FMUs that are missing or older than any of their sources."""
-    d = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
-    newest = max((f.stat().st_mtime for f in _sources()), default=0.0)
-    out = []
-    for name in names:
-        p = d / f"{name}.fmu"
-        if not p.is_file() or p.stat().st_mtime < newest:
-            out.append(name)
-    return out
-
-
 def _import_builder():
     import importlib.util
     path = ROOT / "build_fmus.py"
@@ -714,39 +702,70 @@ def _import_builder():
     return mod
 
 
+def _built_digest(fmu):
+    import zipfile
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            return z.read("resources/BUILD_DIGEST.txt").decode().strip()
+    except (KeyError, OSError, zipfile.BadZipFile):
+        return None
+
+
+def stale_fmus(fmu_dir=None, names=FMU_NAMES, builder=None):
+    """Names of the FMUs that are missing or out of date with their sources:
+    by build_fmus.py's source digest when it is there, else by file times."""
+    d = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
+    digest = getattr(builder, "source_digest", None)
+    newest = None
+    out = []
+    for name in names:
+        p = d / f"{name}.fmu"
+        if not p.is_file():
+            out.append(name)
+        elif digest is not None:
+            if _built_digest(p) != digest(name):
+                out.append(name)
+        else:
+            if newest is None:
+                newest = max((f.stat().st_mtime for f in _sources()), default=0.0)
+            if p.stat().st_mtime < newest:
+                out.append(name)
+    return out
+
+
 def ensure_fmus(fmu_dir=None, names=FMU_NAMES, log=print):
-    """Build the FMUs (build_fmus.py at the repository root) when missing or stale.
+    """The FMU directory, after building (build_fmus.py at the repository root)
+    the FMUs that are missing or stale there.
 
     Only the default build directory is (re)built; an explicitly given
-    directory must already hold the FMUs.
+    directory is used as it is (it must hold the FMUs).
     """
     d = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
-    stale = stale_fmus(d, names)
-    if not stale:
-        return d
-    if fmu_dir is not None and Path(fmu_dir).resolve() != DEFAULT_FMU_DIR.resolve():
-        missing = [n for n in stale if not (d / f"{n}.fmu").is_file()]
+    if fmu_dir is not None and d.resolve() != DEFAULT_FMU_DIR.resolve():
+        missing = [n for n in names if not (d / f"{n}.fmu").is_file()]
         if missing:
             raise BenchError(f"{d}: no {', '.join(m + '.fmu' for m in missing)}")
-        return d  # a user's own FMU directory: use it as it is
+        return d
     builder = _import_builder()
-    fn = None
-    for attr in ("build_all", "build_fmus", "build"):
-        fn = getattr(builder, attr, None) if builder else None
-        if callable(fn):
-            break
-    if fn is None:
-        raise BenchError(f"{d}: FMU(s) {', '.join(stale)} missing or older than their sources; "
+    stale = stale_fmus(d, names, builder)
+    if not stale:
+        return d
+    if builder is None or not callable(getattr(builder, "build", None)):
+        raise BenchError(f"{d}: FMU(s) {', '.join(stale)} missing or out of date; "
                          f"build them with `python build_fmus.py`")
-    log(f"building FMUs ({', '.join(stale)} missing or stale) ...")
+    log(f"building FMU(s) {', '.join(stale)} (missing or out of date) ...")
     try:
-        fn()
+        problems = builder.build(stale, d, quiet=True)
     except BenchError:
         raise
-    except Exception as exc:
+    except (Exception, SystemExit) as exc:
         raise BenchError(f"building the FMUs failed ({exc}); run `python build_fmus.py` "
                          f"to see why") from None
-    still = stale_fmus(d, names)
+    for model, probs in (problems or {}).items():
+        if probs:
+            log(f"warning: {model}.fmu has {len(probs)} validation problem(s); "
+                f"see `python build_fmus.py {model}`")
+    still = [n for n in names if not (d / f"{n}.fmu").is_file()]
     if still:
         raise BenchError(f"{d}: {', '.join(still)} still missing after the build; "
                          f"run `python build_fmus.py`")
