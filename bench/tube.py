@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hydroservo.errors import BenchError
+
 #: Relative tolerance of csv-compare (time and value).
 REL_TOL = 0.002
 
@@ -281,8 +283,14 @@ def check_scenarios(names=None, runner=in_process_runner, directory=None, progre
     for name in names:
         ref = refmod.load_reference(name, directory)
         case = refmod.get_case(name)
-        trace = runner(case)
-        results.extend(check_trace(ref, trace, rel_tol))
+        try:
+            trace = runner(case)
+        except BenchError as exc:  # the run failed: a failed row, the others go on
+            res = TubeResult("-", False, np.inf, np.nan, np.nan, np.nan, np.nan, 1.0, 0, False,
+                             f"run failed: {exc}")
+            results.append(CheckResult(name, "run", res))
+        else:
+            results.extend(check_trace(ref, trace, rel_tol))
         if progress is not None:
             progress(name)
     return results

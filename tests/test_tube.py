@@ -14,7 +14,8 @@ from hydroservo import closed_loop
 from hydroservo.rig import nominal_rig
 
 ROOT = Path(__file__).resolve().parent.parent
-FMU_DIR = ROOT / "build" / "fmus"
+#: The FMUs of build_fmus.py (BENCH_FMU_DIR overrides, e.g. for a private build).
+FMU_DIR = Path(os.environ.get("BENCH_FMU_DIR", ROOT / "build" / "fmus"))
 FAST = ("force_sine_20hz", "position_sine_8.5hz", "step_rise_0.15s_p")
 
 
@@ -199,7 +200,35 @@ def _master_present():
 def test_fmu_run_passes_fast_subset():
     # a fresh process: pythonfmu FMUs share one interpreter per process
     env = dict(os.environ)
-    cmd = [sys.executable, "-m", "bench", "check", "--only", "force_sine_20hz", "step_rise_0.15s_p"]
+    cmd = [sys.executable, "-m", "bench", "check", "--fmu-dir", str(FMU_DIR),
+           "--only", "force_sine_20hz", "step_rise_0.15s_p", "step_rise_0.15s"]
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "FAIL" not in proc.stdout
+
+
+def test_check_command_fails_on_a_wrong_reference(tmp_path, capsys):
+    """A reference whose p1 is off by 5 kPa: the check reports it and exits 1."""
+    import shutil
+    from bench.cli import main
+    name = "force_sine_20hz"
+    for suffix in ("_ref.csv", "_ref.opt", "_ref.json"):
+        shutil.copy(R.REFERENCE_DIR / f"{name}{suffix}", tmp_path / f"{name}{suffix}")
+    data = R.read_csv(tmp_path / f"{name}_ref.csv")
+    data["p1"] = data["p1"] + 5e3
+    cols = list(data)
+    np.savetxt(tmp_path / f"{name}_ref.csv", np.column_stack([data[c] for c in cols]),
+               fmt="%.10g", delimiter=",", header=",".join(f'"{c}"' for c in cols), comments="")
+    assert main(["check", "--in-process", "--dir", str(tmp_path)]) == 1
+    out = capsys.readouterr().out
+    fails = [line for line in out.splitlines() if "FAIL" in line]
+    assert len(fails) == 1 and " p1 " in fails[0]
+
+
+def test_failed_run_is_a_failed_row():
+    from hydroservo.errors import BenchError
+
+    def broken(case):
+        raise BenchError("FMU refused a parameter")
+    res = tube.check_scenarios(["force_sine_20hz"], broken)
+    assert len(res) == 1 and not res[0].passed and "refused" in res[0].tube.note
