@@ -499,16 +499,40 @@ class FrictionTable:
 
 
 def _side_breakpoints(pts, n):
-    """n increasing |v| breakpoints for the points of one direction."""
-    speeds = np.array([abs(p.v) for p in pts])
-    lo, hi = speeds.min(), speeds.max()
-    steady = [abs(p.v) for p in pts if p.steady]
-    if hi <= lo * (1 + 1e-9):
-        raise IdentificationError("internal: one speed only")
-    st = min(steady) if steady else None
-    if st is not None and st > lo * 1.2 and hi > st * 1.2 and n == 4:
-        return np.array([lo, st, math.sqrt(st * hi), hi])
-    return np.geomspace(lo, hi, n)
+    """n increasing |v| breakpoints for the (used) points of one direction.
+
+    The breakpoints are measured speeds: the slowest and the fastest, and in
+    between the subset whose piecewise-linear interpolant through the points'
+    values misses the other points least (the curve's corners, e.g. the end
+    of the Stribeck drop); among subsets equally good to within the noise
+    the one with the most even spacing in log speed.  With fewer points than
+    breakpoints the widest log gaps are split.
+    """
+    order = sorted(pts, key=lambda p: abs(p.v))
+    speeds = np.array([abs(p.v) for p in order])
+    gs = np.array([abs(p.g) for p in order])
+    # merge runs at (nearly) the same speed
+    keep = np.concatenate([[True], np.diff(np.log(speeds)) > 0.01])
+    speeds, gs = speeds[keep], gs[keep]
+    m = len(speeds)
+    if m >= n:
+        from itertools import combinations
+        tol = max(5.0, 0.01 * float(np.max(gs)))
+        best = None
+        for inner in combinations(range(1, m - 1), n - 2):
+            idx = [0, *inner, m - 1]
+            miss = float(np.max(np.abs(np.interp(speeds, speeds[idx], gs[idx]) - gs)))
+            gap = float(np.min(np.diff(np.log(speeds[idx]))))
+            key = (round(miss / tol), -gap)
+            if best is None or key < best[0]:
+                best = (key, idx)
+        return speeds[best[1]]
+    bp = list(speeds)
+    while len(bp) < n:
+        lg = np.diff(np.log(bp))
+        j = int(np.argmax(lg))
+        bp.insert(j + 1, math.sqrt(bp[j] * bp[j + 1]))
+    return np.array(bp)
 
 
 def identify_friction(traces, rig, mass=None, n_table=N_TABLE):
@@ -530,9 +554,11 @@ def identify_friction(traces, rig, mass=None, n_table=N_TABLE):
                 f"friction table: the curve moving in {word} cannot be identified: "
                 f"{len(pts)} constant-command run(s) with {len(distinct)} distinct speed(s); need "
                 f"at least 2 speeds (a slow and a fast |u|) in each direction")
-        stick = sorted((p for p in pts if not p.steady), key=lambda p: abs(p.v))
-        for p in stick[1:]:
-            p.used = False  # a stick-slip time average is not a point of the slip curve
+        slowest = min(pts, key=lambda p: abs(p.v))
+        for p in pts:
+            # a stick-slip time average is not a point of the slip curve; the
+            # slowest run stands for the low-speed limit whatever its state
+            p.used = p.steady or p is slowest
         side_pts[sign] = [p for p in pts if p.used]
     tv = []
     tg = []

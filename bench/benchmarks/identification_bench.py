@@ -12,7 +12,7 @@ Then:
   with the default sensor noise and 16-bit quantisation (several seeds), and
   :func:`bench.identification.identify_valve_and_beta` must find beta and
   every c_i within 1 % (ideal) and 3 % (noisy) of the emulator's values;
-- friction: open-loop runs at constant u = +-(0.005 ... 0.5), each started
+- friction: open-loop runs at constant u = +-(0.0025 ... 0.5), each started
   at the stroke end behind it, go through
   :func:`bench.identification.identify_friction`; the table must lie within
   10 % of the true slip friction (hydroservo.friction.slip_force) at every
@@ -41,7 +41,7 @@ from bench.scenarios import Scenario, get_scenario
 #: The known parameter errors of the benchmark rig.
 PARAMETER_ERROR = dict(c_scale=0.85, c_skew=1.1, beta_scale=0.8, mass_scale=1.0, coulomb_scale=1.0)
 #: Constant commands of the friction runs (each used with both signs).
-LEVELS = (0.005, 0.01, 0.02, 0.04, 0.08, 0.15, 0.3, 0.5)
+LEVELS = (0.0025, 0.005, 0.01, 0.02, 0.04, 0.08, 0.15, 0.3, 0.5)
 #: Targets: valve/beta relative error (ideal, noisy); friction at the breakpoints.
 TARGET_IDEAL = 0.01
 TARGET_NOISY = 0.03
@@ -130,6 +130,38 @@ def friction_case(rig, noisy, seed, levels=LEVELS, t_max=6.0):
     return table, truth, errors, grid, P
 
 
+def finite_difference_estimate(rec, rig, dp_min=2e5):
+    """The paper's formulation for comparison: eqs. (19)-(21) per sample with
+    central-difference derivatives of p and x, w from u and p at the sample,
+    no filter (same exclusions as the integral form).  {key: value}."""
+    from bench.identification import signals, signed_root
+    sig = signals(rec, rig)
+    Ts = sig.Ts
+    u, x = sig.u[1:-1], sig.x[1:-1]
+    xd = (sig.x[2:] - sig.x[:-2]) / (2 * Ts)
+    pos = u >= 0
+    ok_x = (x > 1e-3) & (x < rig["stroke"] - 1e-3)
+    out = {}
+    for side, p_all, V, area, keys in (
+            (1, sig.p1, rig["V10"] + rig.A1 * x, rig.A1, ("c1", "c2")),
+            (2, sig.p2, rig["V20"] + rig.A2 * (rig["stroke"] - x), -rig.A2, ("c3", "c4"))):
+        p = p_all[1:-1]
+        pd = (p_all[2:] - p_all[:-2]) / (2 * Ts)
+        if side == 1:
+            d = np.where(pos, rig["ps"] - p, p - rig["pr"])
+            w = u * signed_root(d)
+        else:
+            d = np.where(pos, p - rig["pr"], rig["ps"] - p)
+            w = -u * signed_root(d)
+        ok = ok_x & (np.abs(d) >= dp_min) & (p >= rig["pr"] + dp_min)
+        D = np.c_[-V * pd, np.where(pos, w, 0.0), np.where(pos, 0.0, w)][ok]
+        theta = np.linalg.lstsq(D / np.linalg.norm(D, axis=0), (area * xd)[ok], rcond=None)[0]
+        theta /= np.linalg.norm(D, axis=0)
+        out[f"beta_side{side}"] = 1.0 / theta[0]
+        out[keys[0]], out[keys[1]] = theta[1], theta[2]
+    return out
+
+
 def _pf(ok):
     return "PASS" if ok else "FAIL"
 
@@ -156,6 +188,11 @@ def run(seeds=3, quick=False, out=sys.stdout):
             tv = truth["beta" if k.startswith("beta") else k]
             se = res.rel_stderr.get(k, math.nan)
             say(f"   {k:<11} {tv:>12.5g} {ident[k]:>12.5g} {100 * err[k]:>+8.3f}% {100 * se:>8.3f}%")
+        emu = emulator(rig, noisy, seed)
+        fd = finite_difference_estimate(sweep_record(emu, duration), rig)
+        say("   for comparison, the paper's per-sample finite differences (central, unfiltered): "
+            + ", ".join(f"{k} {100 * (v / truth['beta' if k.startswith('beta') else k] - 1):+.2f}%"
+                        for k, v in fd.items()))
         key = "noisy" if noisy else "ideal"
         worst[key] = max(worst[key], max(abs(e) for e in err.values()))
     passed["valve_ideal"] = worst["ideal"] <= TARGET_IDEAL
@@ -167,16 +204,16 @@ def run(seeds=3, quick=False, out=sys.stdout):
 
     say("")
     say("== Friction-velocity curve (Fig. 6): constant-command open-loop runs ==")
-    levels = LEVELS if not quick else (0.005, 0.02, 0.08, 0.3)
+    levels = LEVELS if not quick else (0.0025, 0.02, 0.08, 0.3)
     say(f"   |u| levels {levels}, both signs, each from the stroke end behind it")
     for label, noisy, seed in (("ideal", False, 0), ("noisy", True, 0)):
         table, truth, err, grid, P = friction_case(rig, noisy, seed, levels, 3.0 if quick else 6.0)
         say(f"-- {label}: runs (v, g = F - m a); stick-slip runs are time averages")
-        say(f"   {'u':>7} {'v m/s':>10} {'g N':>9} {'true slip N':>11} {'diff':>8}  state")
+        say(f"   {"u":>7} {"v m/s":>10} {'g N':>9} {'true slip N':>11} {'diff':>8}  state")
         for p in sorted(table.points, key=lambda p: p.v):
             gt = slip_force(p.v, 1 if p.v > 0 else -1, P)
             state = ("steady" if p.steady else "stick-slip") + ("" if p.used else " (not used)")
-            say(f"   {p.u:>+7.3f} {p.v:>+10.5f} {p.g:>+9.1f} {gt:>+11.1f} {100 * (p.g / gt - 1):>+7.1f}%  {state}")
+            say(f"   {p.u:>+7.4f} {p.v:>+10.5f} {p.g:>+9.1f} {gt:>+11.1f} {100 * (p.g / gt - 1):>+7.1f}%  {state}")
         say(f"   table: {'v m/s':>10} {'g_hat N':>9} {'true N':>9} {'error':>8}")
         for v, g, gt, e in zip(table.v, table.g, truth, err):
             say(f"          {v:>+10.5f} {g:>+9.1f} {gt:>+9.1f} {100 * e:>+7.2f}%")
