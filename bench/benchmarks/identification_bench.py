@@ -35,7 +35,7 @@ from hydroservo import parameters as prm
 from hydroservo.rig import nominal_rig
 
 from bench.emulator import EFFECTS, RigEmulator, Sensors
-from bench.identification import identify_friction, identify_valve_and_beta, table_eval
+from bench.identification import identify_friction, identify_valve_and_beta, signals, table_eval
 from bench.scenarios import Scenario, get_scenario
 
 #: The known parameter errors of the benchmark rig.
@@ -115,7 +115,7 @@ def valve_case(rig, noisy, seed, duration=None):
 def friction_case(rig, noisy, seed, levels=LEVELS, t_max=6.0):
     emu = emulator(rig, noisy, seed)
     recs = friction_records(emu, levels, t_max)
-    table = identify_friction([r for _, r in recs], rig)
+    table = identify_friction([signals(r, rig, name=f"constant u = {u:+g}") for u, r in recs], rig)
     P = emu.P
     truth = np.array([slip_force(float(v), 1 if v > 0 else -1, P) for v in table.v])
     errors = table.g / truth - 1.0
@@ -204,12 +204,12 @@ def run(seeds=3, quick=False, out=sys.stdout):
 
     say("")
     say("== Friction-velocity curve (Fig. 6): constant-command open-loop runs ==")
-    levels = LEVELS if not quick else (0.0025, 0.02, 0.08, 0.3)
+    levels = LEVELS if not quick else (0.005, 0.02, 0.08, 0.3)
     say(f"   |u| levels {levels}, both signs, each from the stroke end behind it")
     for label, noisy, seed in (("ideal", False, 0), ("noisy", True, 0)):
         table, truth, err, grid, P = friction_case(rig, noisy, seed, levels, 3.0 if quick else 6.0)
         say(f"-- {label}: runs (v, g = F - m a); stick-slip runs are time averages")
-        say(f"   {"u":>7} {"v m/s":>10} {'g N':>9} {'true slip N':>11} {'diff':>8}  state")
+        say(f"   {'u':>7} {'v m/s':>10} {'g N':>9} {'true slip N':>11} {'diff':>8}  state")
         for p in sorted(table.points, key=lambda p: p.v):
             gt = slip_force(p.v, 1 if p.v > 0 else -1, P)
             state = ("steady" if p.steady else "stick-slip") + ("" if p.used else " (not used)")
