@@ -145,7 +145,7 @@ def experiment(scenario, rig=None, controller=None, friction=None, duration=None
     friction = friction or scenario.friction
     Pc = scenario.controller_vector(rig, controller, friction)
     P = rig.plant_vector()
-    check_plant_parameters(P)
+    check_plant_parameters(P.tolist())  # Python floats: plain reprs in the message
     Ts = rig.Ts
     return Experiment(scenario, rig, controller, friction, Ts, scenario.n_samples(Ts),
                       substeps(P, Ts), P, Pc, scenario.trajectory_vector(),

@@ -1,0 +1,137 @@
+"""The commands list / run / perf, and the CLI's handling of user mistakes."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench import master
+from bench.cli import main
+from bench.scenarios import load_scenarios
+from bench.traces import REQUIRED, read_trace
+from hydroservo.rig import nominal_rig
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory):
+    env = os.environ.get("BENCH_FMU_DIR")
+    if env:
+        return Path(env)
+    builder = master._import_builder()
+    if builder is None:
+        pytest.skip("build_fmus.py not present")
+    if not master.stale_fmus(master.DEFAULT_FMU_DIR, builder=builder):
+        return master.DEFAULT_FMU_DIR
+    out = tmp_path_factory.mktemp("fmus")
+    r = subprocess.run([sys.executable, str(ROOT / "build_fmus.py"), "--out", str(out), "-q",
+                        *master.FMU_NAMES], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, f"build_fmus.py failed:\n{r.stdout}\n{r.stderr}"
+    return out
+
+
+def bench(*args, timeout=300):
+    """python -m bench ARGS in a fresh process: (returncode, stdout, stderr)."""
+    r = subprocess.run([sys.executable, "-m", "bench", *map(str, args)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=timeout)
+    return r.returncode, r.stdout, r.stderr
+
+
+def test_list_names_every_scenario(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    scenarios = load_scenarios()
+    assert len(out) == len(scenarios)
+    for line, (name, sc) in zip(out, scenarios.items()):
+        assert line.startswith(name + " ") and line.rstrip().endswith(sc.description)
+
+
+def test_run_writes_trace_sidecar_and_figure(fmu_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", "position_sine_4hz", "--duration", "0.4", "--out", str(out),
+                 "--fmu-dir", str(fmu_dir)]) == 0
+    printed = capsys.readouterr().out
+    csv, side, png = (out / f"position_sine_4hz.{e}" for e in ("csv", "json", "png"))
+    for p in (csv, side, png):
+        assert p.is_file() and p.stat().st_size > 0, p
+        assert str(p) in printed
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "position tracking error max" in printed and "rms" in printed
+    tr = read_trace(csv)
+    assert len(tr) == 201 and tr.rate == pytest.approx(500.0)
+    for c in ("x_ref", "v", "F", "F_d", "v_est", "u_ref"):
+        assert c in tr.extra
+    meta = json.loads(side.read_text())
+    assert meta["experiment"] == "position_sine_4hz" and meta["controller"] == "nonlinear"
+    assert meta["rig"] == nominal_rig().source
+    assert meta["master"] == master.MASTER_SCHEME
+    assert meta["rate"] == 500.0
+    # the written trace is the FMU run (to the format's precision) and equals the in-process run
+    assert main(["run", "position_sine_4hz", "--duration", "0.4", "--out", str(tmp_path / "ip"),
+                 "--in-process", "--no-plot"]) == 0
+    ip = read_trace(tmp_path / "ip" / "position_sine_4hz.csv")
+    for c in REQUIRED:
+        np.testing.assert_allclose(getattr(tr, c), getattr(ip, c), rtol=0, atol=0.06)
+    assert not (tmp_path / "ip" / "position_sine_4hz.png").exists()
+
+
+def test_run_force_scenario_with_rig_file(fmu_dir, tmp_path, capsys):
+    rig = tmp_path / "rig.toml"
+    rig.write_text(nominal_rig().with_values(mass=500.0).to_toml())
+    assert main(["run", "force_sine_20hz", "--duration", "0.2", "--out", str(tmp_path),
+                 "--rig", str(rig), "--fmu-dir", str(fmu_dir)]) == 0
+    printed = capsys.readouterr().out
+    assert "force tracking error max" in printed and " N" in printed
+    meta = json.loads((tmp_path / "force_sine_20hz.json").read_text())
+    assert meta["rig"] == str(rig) and meta["controller"] == "force"
+    assert "F_ref" in read_trace(tmp_path / "force_sine_20hz.csv").extra
+
+
+@pytest.mark.parametrize("rig_text,fragment", [
+    ("mass = -5.0", "mass = -5.0 must be > 0"),
+    ("mass = 0.5", "mass = 0.5 kg is outside"),
+    ("mass = 'heavy'", "mass = 'heavy' is not a finite number"),
+])
+def test_bad_rig_is_one_line_and_exit_2(tmp_path, rig_text, fragment):
+    text = nominal_rig().to_toml().replace("mass = 454.0", rig_text)
+    assert rig_text in text
+    rig = tmp_path / "bad.toml"
+    rig.write_text(text)
+    code, out, err = bench("run", "position_sine_4hz", "--duration", "0.1", "--rig", rig,
+                           "--out", tmp_path / "o")
+    assert code == 2, err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], err
+    assert not (tmp_path / "o").exists()
+
+
+def test_unknown_scenario_and_wrong_controller_exit_2(capsys):
+    assert main(["run", "no_such_scenario", "--in-process"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown scenario 'no_such_scenario'" in err and "position_sine_4hz" in err
+    assert main(["run", "force_sine_6hz", "--controller", "pd", "--in-process"]) == 2
+    assert "force-tracking test" in capsys.readouterr().err
+
+
+def test_missing_fmus_exit_2_with_hint(tmp_path, capsys):
+    assert main(["run", "position_sine_4hz", "--duration", "0.1", "--fmu-dir", str(tmp_path),
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "Trajectory.fmu" in capsys.readouterr().err
+
+
+def test_perf_reports_all_figures(fmu_dir, tmp_path):
+    code, out, err = bench("perf", "--duration", "0.5", "--repeats", "1", "--fmu-dir", fmu_dir,
+                           "--json", tmp_path / "perf.json")
+    assert code == 0, err
+    for fragment in ("x real time", "HydraulicPlant", "NonlinearController", "Trajectory",
+                     "us per step", "Python step loop", "closed_loop.simulate",
+                     "FMI overhead vs. the Python step loop", "FMI vs. the compiled"):
+        assert fragment in out, fragment
+    res = json.loads((tmp_path / "perf.json").read_text())
+    assert res["fmi"] > 0 and res["rt_factor"] == pytest.approx(res["sim_time"] / res["fmi"])
+    assert res["fmi_max_rel_diff"] <= 1e-9
