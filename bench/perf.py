@@ -17,6 +17,7 @@ after a first warm-up run so that just-in-time compilation is not counted:
 - ``compiled``: :func:`hydroservo.closed_loop.simulate`, the whole loop in
   one compiled kernel: the fastest the bench can run a closed loop at all.
 """
+import os
 import statistics
 import time
 from dataclasses import replace
@@ -94,6 +95,24 @@ def step_loop_parts(exp):
     return ns
 
 
+def call_floor(loop, calls=2000):
+    """Median us of one fmi2GetReal of a single value (the Trajectory's x_ref):
+    the cost of crossing the FMI boundary once (ctypes, pythonfmu's wrapper)."""
+    import ctypes
+    clock = time.perf_counter_ns
+    unit = loop.traj
+    vr, _ = unit.vr_array(["x_ref"])
+    buf = (ctypes.c_double * 1)()
+    addr = ctypes.addressof(buf)
+    get, c = unit.get_real, unit.c
+    ns = []
+    for _ in range(calls):
+        a = clock()
+        get(c, vr, 1, addr)
+        ns.append(clock() - a)
+    return float(np.median(ns)) * 1e-3
+
+
 def _median_time(fn, repeats):
     times = []
     result = None
@@ -145,10 +164,11 @@ def measure(repeats=5, rig=None, fmu_dir=None, duration=PERF_DURATION):
     res["fmi_max_rel_diff"] = max(diffs)
     res["fmi_bit_identical"] = all(np.array_equal(rec[c], ref[c]) for c in ref.columns)
 
-    # per-FMU share, from an instrumented run
+    # per-FMU share, from an instrumented run; then the cost of one bare FMI call
     loop = FmuLoop(exp, fmu_dir)
     try:
         timed = loop.run(timing=True)
+        res["fmi_call_floor_us"] = call_floor(loop)
     finally:
         loop.close()
     ft = timed.meta["fmu_time"]
@@ -156,6 +176,9 @@ def measure(repeats=5, rig=None, fmu_dir=None, duration=PERF_DURATION):
     res["per_fmu_us_median"] = {name: float(np.median(ns)) * 1e-3 for name, ns in ft.items()}
     res["timed_wall"] = timed.meta["wall_time"]
 
+    res["fmi_best"] = min(fmi_times)
+    res["fmi_from_medians"] = sum(res["per_fmu_us_median"].values()) * 1e-6 * (exp.n - 1)
+    res["load_average"] = os.getloadavg()
     res["rt_factor"] = sim_time / res["fmi"]
     res["ratio_fmi_compiled"] = res["fmi"] / res["compiled"]
     res["ratio_fmi_step_loop"] = res["fmi"] / res["step_loop"]
@@ -170,7 +193,8 @@ def report(res):
         f"plant n_sub = {res['n_sub']} RK4 sub-steps), median of {res['repeats']} repeats",
         "",
         f"FMI loop (3 FMUs through fmpy):   {res['fmi']:.3f} s wall  = {res['rt_factor']:.1f}x real time"
-        f"  ({us(res['fmi']):.1f} us per sample)",
+        f"  ({us(res['fmi']):.1f} us per sample; best of the repeats {res['fmi_best']:.3f} s "
+        f"= {res['sim_time'] / res['fmi_best']:.1f}x)",
         "  per FMU, doStep + its set/get calls (instrumented run, "
         f"{res['timed_wall']:.3f} s):",
     ]
@@ -178,6 +202,10 @@ def report(res):
         lines.append(f"    {name:<20s} {v:7.1f} us per step (mean), "
                      f"{res['per_fmu_us_median'][name]:7.1f} (median)")
     lines += [
+        f"  sum of the per-step medians: {1e6 * res['fmi_from_medians'] / (res['samples'] - 1):.1f} us "
+        f"per sample = {res['sim_time'] / res['fmi_from_medians']:.1f}x real time (robust to preemption)",
+        f"  one bare FMI call (fmi2GetReal of 1 value): {res['fmi_call_floor_us']:.2f} us (median); "
+        f"the loop makes 8 calls per sample",
         f"Python step loop (Plant.step, control, evaluate; no FMI): {res['step_loop']:.3f} s"
         f"  ({us(res['step_loop']):.1f} us per sample)",
         "  per part (median): " + ", ".join(f"{k} {v:.1f} us" for k, v in
@@ -188,6 +216,8 @@ def report(res):
         f"FMI overhead vs. the Python step loop (same calls, no FMI): {res['ratio_fmi_step_loop']:.2f}x",
         f"FMI vs. the compiled in-process loop:                       {res['ratio_fmi_compiled']:.1f}x",
         "",
+        f"load average at the end: {', '.join(f'{v:.1f}' for v in res['load_average'])} "
+        f"on {os.cpu_count()} cores (other processes inflate the wall times)",
         f"FMU run vs. in-process run: max relative difference {res['fmi_max_rel_diff']:.3g}"
         f"{' (bit-identical)' if res['fmi_bit_identical'] else ''}; Python step loop "
         f"{res['step_loop_max_rel_diff']:.3g}",
