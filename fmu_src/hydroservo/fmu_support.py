@@ -1,0 +1,404 @@
+"""Shared machinery of the bench's pythonfmu FMUs (FMI 2.0 co-simulation).
+
+Every FMU script (``fmu_src/<Model>.py``) subclasses :class:`SlaveBase` and
+only declares its variables and calls the physics kernels of this package;
+this module holds what they have in common:
+
+- declaration of variables with units, descriptions and exact start values,
+  taking units and descriptions of plant parameters from
+  :data:`hydroservo.parameters.PLANT_PARAMETERS` (one table for everything);
+- fast ``get_real``/``set_real``/``get_integer``/``set_integer``: every
+  value lives in one Python list indexed by value reference (no per-variable
+  lambdas on the hot path), with type and causality checks;
+- errors: pythonfmu 0.7.0 turns *any* Python exception into ``fmi2Fatal``
+  and releases the Python instance (the component is unusable afterwards),
+  and has no way to return ``fmi2Error``.  So no exception ever leaves these
+  classes: a bad parameter or input is logged with status error and the
+  instance goes into a failed state (``do_step`` returns False, which stock
+  pythonfmu reports as ``fmi2Discard``).  The FMUs built by ``build_fmus.py``
+  carry a small C shim in front of the pythonfmu binary that makes every FMI
+  call return the worst status logged during the call, so the caller gets
+  ``fmi2Error`` together with the message;
+- the FMU state: the whole internal state (all variable values, the
+  physics state such as the plant's y and mode or the controller's observer,
+  the phase of the instance) is saved and restored, and serialised as JSON
+  (floats round-trip exactly).
+"""
+import json
+import math
+
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
+from pythonfmu.fmi2slave import Fmi2Slave
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.variables import Integer, Real
+
+from . import __version__
+from .errors import BenchError, ParameterError
+from .parameters import PLANT_PARAMETERS, plant_vector
+from .plant import check_plant_parameters
+from .rig import nominal_rig, validate_rig
+
+#: Units and descriptions of the rig keys that are not plant-vector slots.
+RIG_KEY_INFO = {
+    "bore": ("m", "piston (bore) diameter; A1 = pi*bore^2/4"),
+    "rod": ("m", "rod diameter (rod on side 2); A2 = pi*(bore^2 - rod^2)/4"),
+}
+
+#: Rig keys that define the plant (the TOML names, in the contract's order).
+PLANT_RIG_KEYS = ("stroke", "bore", "rod", "V10", "V20", "mass", "ps", "pr", "beta",
+                  "c1", "c2", "c3", "c4", "u_max", "coulomb_pos", "coulomb_neg", "viscous")
+
+_PLANT_INFO = {p.name: (p.unit, p.description) for p in PLANT_PARAMETERS}
+#: Names of the plant slots in messages (the areas are derived from bore, rod).
+_PLANT_NAMES = [{"A1": "A1 (from bore)", "A2": "A2 (from bore, rod)"}.get(p.name, p.name)
+                for p in PLANT_PARAMETERS]
+
+#: Communication step of the DefaultExperiment (the bench's 2 ms master step).
+DEFAULT_STEP = 0.002
+
+PHASE_INSTANTIATED, PHASE_INIT, PHASE_STEP, PHASE_TERMINATED = range(4)
+
+
+def parameter_info(name):
+    """(unit, description) of a plant or rig parameter from the core's tables."""
+    if name in _PLANT_INFO:
+        return _PLANT_INFO[name]
+    return RIG_KEY_INFO[name]
+
+
+_nominal = None
+
+
+def nominal_values():
+    """The shipped nominal rig's values (``{key: float}``), read once."""
+    global _nominal
+    if _nominal is None:
+        _nominal = dict(nominal_rig().values)
+    return _nominal
+
+
+def rig_from_values(values, source):
+    """A validated :class:`~hydroservo.rig.Rig` from (some) rig keys; the
+    keys not given (sampling, sensors) come from the nominal rig."""
+    vals = dict(nominal_values())
+    vals.update(values)
+    return validate_rig(vals, source)
+
+
+def plant_vector_from(values, source, **slots):
+    """The plant vector P from rig keys (areas from bore/rod, effects off as
+    in :meth:`Rig.plant_values`), with plant slots overridden by ``slots``."""
+    pv = rig_from_values(values, source).plant_values()
+    for k, v in slots.items():
+        if k not in pv:
+            raise KeyError(k)
+        pv[k] = v
+    P = plant_vector(pv)
+    # checked on Python floats: the core's message shows repr(value), which
+    # for a numpy scalar reads "np.float64(...)" (numpy >= 2)
+    check_plant_parameters(P.tolist(), _PLANT_NAMES)
+    return P
+
+
+def _where(source):
+    return f"{source}: " if source else ""
+
+
+def check_finite(source, **values):
+    """Raise ParameterError naming the first non-finite value."""
+    for name, val in values.items():
+        if not math.isfinite(val):
+            raise ParameterError(f"{_where(source)}{name} = {val!r} is not a finite number")
+
+
+def check_choice(source, name, value, choices):
+    """Raise ParameterError unless the Integer ``value`` is one of ``choices``."""
+    if value not in choices:
+        raise ParameterError(f"{_where(source)}{name} = {value!r} must be one of "
+                             f"{', '.join(str(c) for c in choices)}")
+
+
+#: Largest n_sub accepted (a typo guard: 1e5 RK4 steps per 2 ms step).
+MAX_SUBSTEPS = 100000
+
+
+def check_range(source, name, value, lo, hi):
+    """Raise ParameterError unless lo <= value <= hi."""
+    if not lo <= value <= hi:
+        raise ParameterError(f"{_where(source)}{name} = {value!r} is outside [{lo}, {hi}]")
+
+
+def check_positive(source, **values):
+    """Raise ParameterError naming the first value that is not > 0."""
+    for name, val in values.items():
+        if not (math.isfinite(val) and val > 0.0):
+            raise ParameterError(f"{_where(source)}{name} = {val!r} must be > 0")
+
+
+class _Real(Real):
+    """pythonfmu's Real with a unit and exact (shortest round-trip) start."""
+
+    def __init__(self, name, unit=None, **kwargs):
+        super().__init__(name, **kwargs)
+        self.unit = unit
+
+    def to_xml(self):
+        node = super().to_xml()
+        child = node.find("Real")
+        if self.start is not None:
+            child.set("start", repr(float(self.start)))
+        if self.unit:
+            child.set("unit", self.unit)
+        return node
+
+
+class SlaveBase(Fmi2Slave):
+    """Base of the bench's FMUs.  Subclasses implement
+
+    - ``declare()``: declare the variables (:meth:`output`, :meth:`input`,
+      :meth:`parameter`), in __init__ order; start values are the values
+      the variables hold after ``declare()``;
+    - ``apply_parameters()``: build the physics objects from the parameter
+      values, raising :class:`BenchError` (or ValueError) for bad values, and
+      set the outputs for the start time;
+    - ``step(t, h)``: one communication step; may raise BenchError;
+    - ``save_internal()`` / ``restore_internal(d)``: the physics state beyond
+      the variable values, as a JSON-able dict.
+    """
+
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=DEFAULT_STEP)
+    author = "hydroservo bench"
+    license = "MIT"
+    version = __version__
+    log_categories = dict(Fmi2Slave.log_categories)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._v = []            # value of every variable, by value reference
+        self._real = set()      # value references of Real variables
+        self._int = set()       # ... of Integer variables
+        self._params = []       # value references of parameters
+        self._inputs = []       # ... of inputs
+        self._names = {}        # name -> value reference
+        self._phase = PHASE_INSTANTIATED
+        self._failed = False
+        self._t_start = 0.0
+        self._source = f"{type(self).__name__} '{self.instance_name}'"
+        self.declare()
+        self._update_settable()
+
+    # --- declarations -------------------------------------------------------
+    def _register(self, name, start, causality, variability, unit, description,
+                  initial=None, integer=False):
+        vr = len(self._v)
+        assert vr == len(self.vars), "declare every variable through SlaveBase"
+        assert description, f"variable {name} needs a description"
+        self._v.append(int(start) if integer else float(start))
+        cls = Integer if integer else _Real
+        kw = dict(causality=causality, variability=variability, initial=initial,
+                  description=description)
+        if not integer:
+            kw["unit"] = unit
+        var = cls(name, **kw)
+        v = self._v
+        var.getter = lambda vr=vr: v[vr]
+        var.setter = lambda x, vr=vr: v.__setitem__(vr, x)
+        self.register_variable(var)
+        assert var.value_reference == vr
+        (self._int if integer else self._real).add(vr)
+        self._names[name] = vr
+        return vr
+
+    def output(self, name, start, unit, description, integer=False):
+        """Declare an output (initial exact; continuous, or discrete if Integer)."""
+        return self._register(name, start, Fmi2Causality.output,
+                              Fmi2Variability.discrete if integer else Fmi2Variability.continuous,
+                              unit, description, initial=Fmi2Initial.exact, integer=integer)
+
+    def input(self, name, start, unit, description):
+        """Declare a continuous Real input."""
+        vr = self._register(name, start, Fmi2Causality.input, Fmi2Variability.continuous,
+                            unit, description)
+        self._inputs.append(vr)
+        return vr
+
+    def parameter(self, name, start, unit=None, description=None, integer=False):
+        """Declare a fixed parameter; unit/description default to the core's table."""
+        if unit is None and description is None and not integer:
+            unit, description = parameter_info(name)
+        vr = self._register(name, start, Fmi2Causality.parameter, Fmi2Variability.fixed,
+                            unit, description, integer=integer)
+        self._params.append(vr)
+        return vr
+
+    def value(self, name):
+        """Current value of a variable by name (not for the hot path)."""
+        return self._v[self._names[name]]
+
+    def values(self, names):
+        """{name: value} of several variables."""
+        return {n: self._v[self._names[n]] for n in names}
+
+    def _update_settable(self):
+        settable = set(self._inputs)
+        if self._phase < PHASE_STEP:
+            settable.update(self._params)
+        self._set_real_ok = frozenset(settable & self._real)
+        self._set_int_ok = frozenset(settable & self._int)
+
+    # --- errors ---------------------------------------------------------------
+    def fail(self, msg):
+        """Log an error (prefixed with model and instance name) and put the
+        instance into the failed state; returns False."""
+        if not msg.startswith(self._source):
+            msg = f"{self._source}: {msg}"
+        self.log(msg, Fmi2Status.error)
+        self._failed = True
+        return False
+
+    def _reject(self, what, vrs):
+        names = [self.vars[vr].name if vr in self.vars else f"#{vr}" for vr in vrs]
+        self.log(f"{self._source}: {what} {', '.join(names)}", Fmi2Status.error)
+
+    # --- life cycle -----------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._t_start = float(start_time)
+
+    def enter_initialization_mode(self):
+        self._phase = PHASE_INIT
+        self._update_settable()
+
+    def exit_initialization_mode(self):
+        try:
+            self.apply_parameters()
+        except (BenchError, ValueError, KeyError) as exc:
+            self.fail(str(exc))
+        except Exception as exc:  # a bug: report it, never let it reach pythonfmu
+            self.fail(f"internal error in exitInitializationMode: {exc!r}")
+        self._phase = PHASE_STEP
+        self._update_settable()
+
+    def do_step(self, current_time, step_size):
+        if self._failed:
+            return self.fail("doStep called on a failed instance (restore an FMU state or reset)")
+        try:
+            self.step(current_time, step_size)
+            return True
+        except (BenchError, ValueError) as exc:
+            return self.fail(f"doStep at t = {current_time!r} s: {exc}")
+        except Exception as exc:
+            return self.fail(f"internal error in doStep at t = {current_time!r} s: {exc!r}")
+
+    def terminate(self):
+        self._phase = PHASE_TERMINATED
+        self._update_settable()
+
+    # --- fast value access ----------------------------------------------------
+    def get_real(self, vrs):
+        v = self._v
+        if self._real.issuperset(vrs):
+            return [v[i] for i in vrs]
+        self._reject("getReal of non-Real variable(s)", [i for i in vrs if i not in self._real])
+        return [math.nan] * len(vrs)
+
+    def get_integer(self, vrs):
+        v = self._v
+        if self._int.issuperset(vrs):
+            return [v[i] for i in vrs]
+        self._reject("getInteger of non-Integer variable(s)", [i for i in vrs if i not in self._int])
+        return [0] * len(vrs)
+
+    def set_real(self, vrs, values):
+        v = self._v
+        if self._set_real_ok.issuperset(vrs):
+            for i, x in zip(vrs, values):
+                v[i] = x
+            return
+        self._reject("setReal not allowed (not a Real input, or a fixed parameter after "
+                     "initialization) for", [i for i in vrs if i not in self._set_real_ok])
+
+    def set_integer(self, vrs, values):
+        v = self._v
+        if self._set_int_ok.issuperset(vrs):
+            for i, x in zip(vrs, values):
+                v[i] = int(x)
+            return
+        self._reject("setInteger not allowed (not an Integer parameter, or after "
+                     "initialization) for", [i for i in vrs if i not in self._set_int_ok])
+
+    def get_boolean(self, vrs):
+        self._reject("getBoolean: no Boolean variables; asked for", vrs)
+        return [False] * len(vrs)
+
+    def get_string(self, vrs):
+        self._reject("getString: no String variables; asked for", vrs)
+        return [""] * len(vrs)
+
+    def set_boolean(self, vrs, values):
+        self._reject("setBoolean: no Boolean variables; asked for", vrs)
+
+    def set_string(self, vrs, values):
+        self._reject("setString: no String variables; asked for", vrs)
+
+    # --- FMU state --------------------------------------------------------------
+    def _get_fmu_state(self):
+        try:
+            state = {"model": type(self).__name__, "v": list(self._v), "phase": self._phase,
+                     "failed": self._failed, "t_start": self._t_start}
+            if self._phase >= PHASE_STEP and not self._failed:
+                state["internal"] = self.save_internal()
+            return state
+        except Exception as exc:
+            self.log(f"{self._source}: cannot save the FMU state: {exc!r}", Fmi2Status.error)
+            return {"invalid": repr(exc)}
+
+    def _set_fmu_state(self, state):
+        try:
+            if "invalid" in state:
+                raise ValueError(f"the FMU state is invalid ({state['invalid']})")
+            if state.get("model") != type(self).__name__ or len(state["v"]) != len(self._v):
+                raise ValueError(f"the FMU state is of model {state.get('model')!r}, "
+                                 f"not {type(self).__name__}")
+            old_params = [self._v[i] for i in self._params]
+            was_ready = self._phase >= PHASE_STEP and not self._failed
+            self._v[:] = state["v"]
+            self._phase = int(state["phase"])
+            self._t_start = float(state["t_start"])
+            self._failed = bool(state["failed"])
+            if "internal" in state:
+                if not was_ready or old_params != [self._v[i] for i in self._params]:
+                    self.apply_parameters()
+                self.restore_internal(state["internal"])
+            self._update_settable()
+        except Exception as exc:
+            self.fail(f"cannot restore the FMU state: {exc}")
+
+    @staticmethod
+    def _fmu_state_to_bytes(state):
+        return json.dumps(state, separators=(",", ":")).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(data):
+        try:
+            state = json.loads(data.decode("utf-8"))
+            if not isinstance(state, dict) or "v" not in state:
+                raise ValueError("not an FMU state of the bench")
+            return state
+        except Exception as exc:
+            return {"invalid": f"cannot deserialize: {exc}"}
+
+    # --- to be implemented ------------------------------------------------------
+    def declare(self):
+        raise NotImplementedError
+
+    def apply_parameters(self):
+        raise NotImplementedError
+
+    def step(self, t, h):
+        raise NotImplementedError
+
+    def save_internal(self):
+        return {}
+
+    def restore_internal(self, d):
+        pass
