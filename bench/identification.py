@@ -29,7 +29,7 @@ are then filtered with the same linear low-pass (a Hann FIR of
 applied to both sides of a linear equation leaves the equation (and the
 parameters) unchanged, and its lag cancels.  Without it the noise of the
 per-interval pressure difference would sit in the 1/beta regressor
-(errors-in-variables bias); filtered, it is ~1e-3 of the signal.
+(errors-in-variables bias); filtered, it is negligible.
 
 A filtered row is used only if every interval under the filter window is
 valid: both orifice pressure drops of the active branch at least ``dp_min``
@@ -44,18 +44,31 @@ Friction (Fig. 6)
 Each constant-command run gives one point (v, g): in the second half of the
 travel (after the start transient, before the far stop) a quadratic fit of
 x(t) gives the mean velocity v and acceleration a, and g = mean(p1 A1 - p2 A2)
-- m a.  Where the Stribeck slope is steeper than the valve's damping the
-piston does not slide steadily but sticks and slips at the hydraulic natural
-frequency; those runs are recognised by the force oscillation (detrended
-std of F above ``STICK_SLIP_SPREAD`` of |g|).  Their mean force is a time
-average over sticking and slipping, not a point of the slip curve, so only
-the slowest one per direction is kept, as the low-speed limit (the Stribeck
-curve is flat at v -> 0, where the piston is nearly always close to
-breakaway).  The 8 breakpoints of the controller's table (4 per direction)
-are then: the slowest run, the slowest steadily sliding run, their geometric
-mean with the fastest, the fastest (log-spaced over the data range when no
-run sticks); the values come from a least-squares fit of the controller's
-piecewise-linear interpolation (constant beyond the ends) to the points.
+- m a.  Where the Stribeck slope is steeper than the damping the valve gives
+(which grows with |u|), the piston cannot slide steadily: it sticks and slips
+at the hydraulic natural frequency, with a velocity swing far below one
+16-bit position step, so no instantaneous (v, g) is measurable there.  Such
+runs are recognised by the force oscillation (detrended std of F above
+``STICK_SLIP_SPREAD`` of |g|); their mean force is a time average over
+sticking and slipping, not a point of the slip curve, and they are not used
+-- except the slowest run per direction, which stands for the low-speed
+limit (the Stribeck curve is flat as v -> 0 and the piston stays near
+breakaway; make that run as slow as the valve allows).
+
+The 8 breakpoints of the controller's table (4 per direction) are measured
+speeds of used runs: the slowest, the fastest, and the two in between whose
+piecewise-linear interpolant misses the other points least (the corners of
+the curve, such as the end of the Stribeck drop), the most evenly spread in
+log speed among equally good choices.  The values are a least-squares fit of
+the controller's interpolation (constant beyond the ends) to the points.
+Between the slowest run and the first steady one the table is a straight
+line through a band no open-loop constant-command run measures.
+
+Measured on the emulator (bench.benchmarks.identification_bench): valve and
+beta errors < 0.01 % noise-free and < 0.05 % with noise and quantisation
+(the paper's per-sample central differences: about 1.5 % bias on beta even
+noise-free); friction within 1 % at the breakpoints, but up to about 30 %
+between them inside the stick-slip band.
 """
 import math
 from dataclasses import dataclass, field
@@ -226,7 +239,7 @@ class ValveBetaResult:
     side_fits: dict
     #: relative standard error of each joint estimate (rows counted as n/filter_length)
     rel_stderr: dict
-    #: valid samples used: {"side1": n, "side2": n, "side1_pos": n, ...}
+    #: filtered rows used {"side1": n, "side2": n} and valid intervals per branch {"side1_pos": n, ...}
     samples: dict
     #: rms of the joint residual relative to the rms of the right-hand side, per side
     residual: dict
@@ -284,19 +297,22 @@ def identify_valve_and_beta(traces, rig, filter_length=FILTER_LENGTH, dp_min=DP_
     for side in (1, 2):
         n_pos = n_neg = n_any_pos = n_any_neg = 0
         for sig in sigs:
-            if len(sig) < L + 2:
-                continue
-            M, b, valid, uk = chamber_rows(sig, rig, side, dp_min, stroke_margin)
+            uk = sig.u[:-1]
             n_any_pos += int(np.sum(uk > U_EPS))
             n_any_neg += int(np.sum(uk < -U_EPS))
-            n_pos += int(np.sum(valid & (uk > U_EPS)))
-            n_neg += int(np.sum(valid & (uk < -U_EPS)))
+            if len(sig) < L + 2:
+                continue  # too short for one filtered row: contributes no valid sample
+            M, b, valid, uk = chamber_rows(sig, rig, side, dp_min, stroke_margin)
             ok = _fir(valid.astype(float), np.ones(L)) > L - 0.5
+            # intervals that lie under at least one used (all-valid) filter window
+            used = np.convolve(ok.astype(float), np.ones(L), mode="full") > 0.5
+            n_pos += int(np.sum(used & (uk > U_EPS)))
+            n_neg += int(np.sum(used & (uk < -U_EPS)))
             Mf = np.column_stack([_fir(M[:, j], h) for j in range(3)])[ok]
             bf = _fir(b, h)[ok]
             rows[side].append((Mf, bf))
             if side == 1:
-                x_valid.append(sig.x[:-1][valid])
+                x_valid.append(sig.x[:-1][used])
         counts[side] = (n_pos, n_neg, n_any_pos, n_any_neg)
     # --- excitation checks, before any number is produced -------------------
     for side in (1, 2):

@@ -123,7 +123,7 @@ def test_friction_table_matches_slip_friction(rig, friction_runs):
     assert len(table.v) == ctl.N_TABLE and np.all(np.diff(table.v) > 0)
     for v, g in zip(table.v, table.g):
         true = slip_force(float(v), 1 if v > 0 else -1, emu.P)
-        assert g == pytest.approx(true, rel=0.10), (v, g, true)
+        assert g == pytest.approx(true, rel=0.05), (v, g, true)
     assert table.coulomb_pos == pytest.approx(400.0, rel=0.02)
     assert table.coulomb_neg == pytest.approx(400.0, rel=0.02)
     # the table is what the controller takes
