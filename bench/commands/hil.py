@@ -1,0 +1,152 @@
+"""python -m bench hil: the FMUs in a real-time 500 Hz loop across a UDP link (DCP 1.0).
+
+    python -m bench hil plant|rig --bind HOST:PORT [--timeout S]
+    python -m bench hil controller --plant HOST:PORT [--scenario NAME] --duration S --out DIR
+
+``plant`` serves HydraulicPlant.fmu (``rig``: HydraulicRig.fmu, or the plant
+with a message while that FMU is not built) as a DCP slave stepping in real
+time; ``controller`` runs the Trajectory and controller FMUs against it in
+real time and writes the trace plus a timing report.  Both bind to loopback
+unless told otherwise.  Timing convention and the DCP subset:
+bench/hil/slave.py, bench/hil/dcp.py.
+"""
+NAME = "hil"
+HELP = "hardware in the loop: plant FMU and controller FMUs at 500 Hz over UDP (DCP 1.0)"
+
+DEFAULT_ADDR = "127.0.0.1:48500"
+
+
+def add_arguments(p):
+    p.add_argument("role", choices=["plant", "rig", "controller"],
+                   help="plant/rig: serve the plant FMU as a DCP slave; controller: run the "
+                        "trajectory and controller FMUs against a served plant")
+    p.add_argument("--bind", default=None,
+                   help=f"HOST:PORT to bind (plant/rig default {DEFAULT_ADDR}; controller "
+                        f"default 127.0.0.1:0, any free port)")
+    p.add_argument("--plant", default=DEFAULT_ADDR, help="controller: HOST:PORT of the plant slave")
+    p.add_argument("--timeout", type=float, default=2.0,
+                   help="seconds of silence after which the peer is taken as gone (default 2)")
+    p.add_argument("--window", type=float, default=None,
+                   help="fraction of Ts to wait for the peer's sample before holding the last "
+                        "one (plant default 0.6, controller 0.25)")
+    p.add_argument("--fmu-dir", default=None, help="directory of the FMUs (default build/fmus)")
+    p.add_argument("--backend", choices=["fmu", "core"], default="fmu",
+                   help="fmu (the bench); core = the in-process physics core behind the same "
+                        "interface, for developing the link without FMUs")
+    p.add_argument("--rt-priority", type=int, default=0,
+                   help="opt-in: run under SCHED_FIFO at this priority (1..99, needs root or "
+                        "CAP_SYS_NICE); default 0 = normal scheduling")
+    g = p.add_argument_group("plant/rig")
+    g.add_argument("--watchdog", type=float, default=0.05,
+                   help="seconds without a fresh command before the fail-safe u = 0 (default 0.05)")
+    g.add_argument("--sessions", type=int, default=1,
+                   help="masters to serve one after the other, 0 = for ever (default 1)")
+    g.add_argument("--idle", type=float, default=None,
+                   help="exit when no master registers within this many seconds")
+    g.add_argument("--report", default=None, help="write the session report(s) as JSON here")
+    g.add_argument("--describe", default=None, help="write the DCP slave description XML here")
+    g = p.add_argument_group("controller")
+    g.add_argument("--scenario", default="position_sine_2hz", help="scenario name (python -m bench list)")
+    g.add_argument("--duration", type=float, default=None, help="seconds to run (default: the scenario's)")
+    g.add_argument("--out", default=None, help="output directory (trace.csv, timing.txt, lateness.png)")
+    g.add_argument("--controller", choices=["nonlinear", "force", "p", "pd"], default=None)
+    g.add_argument("--friction", choices=["none", "coulomb", "table"], default=None)
+    g.add_argument("--rig", default=None, help="nominal rig TOML (default: shipped nominal)")
+    g.add_argument("--slave-description", default=None,
+                   help="DCP slave description XML of the plant (default: from the plant FMUs "
+                        "in --fmu-dir)")
+    g.add_argument("--mute-after", type=float, default=None,
+                   help="test aid: stop sending commands after this many seconds")
+    g = p.add_argument_group("fault injection (on the DAT PDUs this side sends; seeded)")
+    g.add_argument("--drop", type=float, default=0.0, help="probability a datagram is dropped")
+    g.add_argument("--duplicate", type=float, default=0.0, help="probability it is sent twice")
+    g.add_argument("--reorder", type=float, default=0.0,
+                   help="probability it is held back and sent after the next one")
+    g.add_argument("--garbage", type=float, default=0.0,
+                   help="probability a malformed datagram is sent before it")
+    g.add_argument("--fault-seed", type=int, default=0, help="seed of the fault injection")
+
+
+def _faults(args):
+    from bench.hil.dcp import FaultInjector
+    if not (args.drop or args.duplicate or args.reorder or args.garbage):
+        return None
+    try:
+        return FaultInjector(args.drop, args.duplicate, args.reorder, args.garbage, args.fault_seed)
+    except ValueError as exc:
+        from hydroservo.errors import BenchError
+        raise BenchError(f"hil: {exc}") from None
+
+
+def _addr(text, what):
+    from hydroservo.errors import BenchError
+    from bench.hil.dcp import parse_hostport
+    try:
+        return parse_hostport(text)
+    except ValueError as exc:
+        raise BenchError(f"hil: {what}: {exc}") from None
+
+
+def _scheduling(args):
+    from hydroservo.errors import BenchError
+    from bench.hil.realtime import set_realtime_priority
+    try:
+        return set_realtime_priority(args.rt_priority)
+    except PermissionError as exc:
+        raise BenchError(f"hil: {exc}") from None
+
+
+def run(args):
+    args.scheduling = _scheduling(args)
+    if args.role == "controller":
+        return run_controller(args)
+    return run_plant(args)
+
+
+def run_plant(args):
+    import sys
+    from bench.hil.slave import PlantSlave, open_plant_model, write_reports, DEFAULT_WINDOW
+    from hydroservo.errors import BenchError
+    bind = _addr(args.bind or DEFAULT_ADDR, "--bind")
+    model = open_plant_model(args.role, args.fmu_dir, args.backend)
+    try:
+        slave = PlantSlave(model, bind, timeout=args.timeout, watchdog=args.watchdog,
+                           window=args.window if args.window is not None else DEFAULT_WINDOW,
+                           faults=_faults(args), describe=args.describe)
+    except OSError as exc:
+        raise BenchError(f"hil: cannot bind {bind[0]}:{bind[1]} ({exc.strerror})") from None
+    reports = slave.serve(args.sessions, args.idle)
+    for r in reports:
+        if slave.link.faults is not None:
+            r["faults"] = dict(slave.link.faults.counts)
+    if args.report:
+        write_reports(args.report, reports)
+    gone = [r for r in reports if r["ended"] != "deregistered"]
+    if gone:
+        print(f"hil {args.role}: {gone[-1]['ended']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def run_controller(args):
+    from hydroservo.errors import BenchError
+    from bench.hil.master import DEFAULT_WINDOW, format_report, run_hil
+    from bench.scenarios import get_scenario
+    if not args.out:
+        raise BenchError("hil controller: --out DIR is required")
+    plant = _addr(args.plant, "--plant")
+    bind = _addr(args.bind or "127.0.0.1:0", "--bind")
+    scenario = get_scenario(args.scenario)
+    try:
+        rec, report = run_hil(scenario, plant, out=args.out, duration=args.duration,
+                              controller=args.controller, friction=args.friction, rig=args.rig,
+                              fmu_dir=args.fmu_dir, backend=args.backend, bind=bind,
+                              timeout=args.timeout,
+                              window=args.window if args.window is not None else DEFAULT_WINDOW,
+                              faults=_faults(args), slave_description=args.slave_description,
+                              mute_after=args.mute_after)
+    except OSError as exc:
+        raise BenchError(f"hil controller: network error ({exc.strerror or exc})") from None
+    print(format_report(report))
+    print(f"trace:   {args.out}/trace.csv\ntiming:  {args.out}/timing.txt, {args.out}/lateness.png")
+    return 0

@@ -1,0 +1,624 @@
+"""The controller side of the HIL loop: a DCP master with the trajectory and
+controller FMUs, paced at 500 Hz against a remote plant slave.
+
+``python -m bench hil controller --plant HOST:PORT --scenario NAME
+--duration S --out DIR`` registers with the slave (:mod:`bench.hil.slave`),
+configures it through the DCP control PDUs (data ids, steps, time
+resolution, network information, the plant's parameters of the scenario),
+initialises it, runs it, and closes the loop in real time:
+
+    at its deadline k (phase-locked to the arrival of the slave's y_k):
+      wait for y_k (DAT_input_output, sequence id k) until deadline_k + window
+      (default 0.25*Ts), else keep the last y (counted);
+      read the Trajectory's references at t_k, set the controller FMU's
+      inputs, doStep(t_k, Ts), read u_k; send u_k (sequence id k);
+      Trajectory.doStep(t_k, Ts).
+
+Row k of the trace holds the plant's samples at t_k and u_k (the offline
+convention of docs/INTERFACES.md), so with no loss the trace is the offline
+co-simulation (:func:`bench.master.run_fmus`) of the same scenario.
+
+Phase lock: the master's schedule ``t0 + k*Ts`` starts at the arrival of
+y_0 and is pulled earlier whenever a y_k arrives earlier than its deadline
+(t0 tracks the least transport delay; re-estimated every 500 steps, so a
+slow drift between two machines' clocks is followed).
+
+Outputs in ``--out DIR``: ``trace.csv`` (+ ``trace.json`` sidecar, the
+exchange format), ``timing.txt`` (the timing report), ``timing.json``,
+``lateness.png`` (start-lateness histogram) and
+``slave_description.xml`` (the description the master configured against).
+"""
+import gc
+import json
+import math
+import struct
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hydroservo.errors import BenchError
+
+from . import dcp
+from .dcp import Error, PduType, State
+from .realtime import Pacer, Timing, format_summary, lateness_histogram, quiet_gc
+from .slave import InputChannel
+
+#: Data ids of the two directions.
+DATA_COMMAND, DATA_SENSORS = 1, 2
+SLAVE_ID = 1
+PLANT_OUTPUTS = ("x", "v", "p1", "p2", "F")
+DEFAULT_WINDOW = 0.25
+#: Steps between phase re-estimates.
+PHASE_BLOCK = 500
+
+
+def log_stderr(msg):
+    print(f"[hil controller] {msg}", file=sys.stderr, flush=True)
+
+
+class HilError(BenchError):
+    """The HIL run could not go on (peer gone, slave refused); one line, no traceback."""
+
+
+# --- the controller side's models ----------------------------------------------------
+
+class FmuControllerSide:
+    """Trajectory + controller FMU (bench.master.FmuUnit), stepped by the master."""
+
+    backend = "fmu"
+
+    def __init__(self, exp, fmu_dir=None):
+        from bench.master import (CONTROLLER_IO, FmuUnit, controller_parameters, fmu_path,
+                                  trajectory_parameters, TRAJ_OUTPUTS)
+        self.exp = exp
+        self.units = []
+        try:
+            self.traj = FmuUnit("Trajectory", fmu_path("Trajectory", fmu_dir), "Trajectory_hil")
+            self.units.append(self.traj)
+            self.ctrl = FmuUnit(exp.controller_fmu, fmu_path(exp.controller_fmu, fmu_dir),
+                                f"{exp.controller_fmu}_hil")
+            self.units.append(self.ctrl)
+            self.traj.set_parameters(trajectory_parameters(exp), optional=("u_prbs", "u_prbs_dt"))
+            self.ctrl.set_parameters(controller_parameters(exp))
+            stop = (exp.n - 1) * exp.Ts
+            self.traj.initialize(exp.Ts, stop)
+            self.ctrl.initialize(exp.Ts, stop)
+        except BaseException:
+            self.close()
+            raise
+        ins, outs = CONTROLLER_IO[exp.controller_fmu]
+        self.ref_names = tuple(TRAJ_OUTPUTS)
+        self.out_names = tuple(outs)
+        self.columns = ("time", "u", "x", "p1", "p2", "v", "F") + self.ref_names + \
+            tuple(outs[1:])
+        self._refs = np.zeros(len(self.ref_names))
+        self._in = np.zeros(len(ins))
+        self._out = np.zeros(len(outs))
+        self._ref_vr = self.traj.vr_array(self.ref_names, ("output",))
+        self._in_vr = self.ctrl.vr_array(ins, ("input",))
+        self._out_vr = self.ctrl.vr_array(outs, ("output",))
+        # where each controller input comes from: ('y', i) plant output or ('r', i) reference
+        self._src = []
+        for n in ins:
+            if n in PLANT_OUTPUTS:
+                self._src.append((0, PLANT_OUTPUTS.index(n)))
+            else:
+                self._src.append((1, self.ref_names.index(n)))
+
+    def compute(self, k, t, y, row):
+        """u_k from the plant's y_k (x, v, p1, p2, F); fills ``row`` (self.columns)."""
+        tr, ct = self.traj, self.ctrl
+        refs, inp, out = self._refs, self._in, self._out
+        s = tr.get_real(tr.c, self._ref_vr[0], self._ref_vr[1], refs.ctypes.data)
+        if s:
+            tr.fail(s, "fmi2GetReal", t)
+        for j, (kind, i) in enumerate(self._src):
+            inp[j] = y[i] if kind == 0 else refs[i]
+        s = ct.set_real(ct.c, self._in_vr[0], self._in_vr[1], inp.ctypes.data)
+        if s:
+            ct.fail(s, "fmi2SetReal", t)
+        s = ct.do_step(ct.c, t, self.exp.Ts, 1)
+        if s:
+            ct.fail(s, "fmi2DoStep", t)
+        s = ct.get_real(ct.c, self._out_vr[0], self._out_vr[1], out.ctypes.data)
+        if s:
+            ct.fail(s, "fmi2GetReal", t)
+        u = float(out[0])
+        row[0] = t
+        row[1] = u
+        row[2], row[3], row[4], row[5], row[6] = y[0], y[2], y[3], y[1], y[4]
+        nr = len(refs)
+        row[7:7 + nr] = refs
+        row[7 + nr:6 + nr + len(out)] = out[1:]
+        return u
+
+    def warm_up(self, y):
+        """One compute + advance on saved FMU states, then restored (the first
+        step's one-off costs are paid before the run)."""
+        saved = [(u, u.fmu.getFMUstate()) for u in self.units]
+        try:
+            self.compute(0, 0.0, y, np.zeros(len(self.columns)))
+            self.advance(0.0)
+        finally:
+            for u, st in saved:
+                u.fmu.setFMUstate(st)
+                u.fmu.freeFMUstate(st)
+
+    def advance(self, t):
+        tr = self.traj
+        s = tr.do_step(tr.c, t, self.exp.Ts, 1)
+        if s:
+            tr.fail(s, "fmi2DoStep", t)
+
+    def close(self):
+        for u in reversed(self.units):
+            try:
+                u.close()
+            except Exception:
+                pass
+        self.units = []
+
+
+class CoreControllerSide:
+    """Development stand-in: hydroservo.trajectory.evaluate + controller.control in process."""
+
+    backend = "core"
+
+    def __init__(self, exp, fmu_dir=None):
+        from hydroservo import controller as ctl
+        from hydroservo import trajectory as traj
+        self.exp = exp
+        self._ctl, self._traj = ctl, traj
+        self.cs = ctl.new_state()
+        self.ref = np.zeros(traj.N_OUT)
+        self.ref_names = tuple(traj.OUTPUTS)
+        self.columns = ("time", "u", "x", "p1", "p2", "v", "F") + self.ref_names + ("v_est", "F_d")
+
+    def compute(self, k, t, y, row):
+        ctl = self._ctl
+        self._traj.evaluate(t, self.exp.Pt, self.ref)
+        u = float(ctl.control(y[0], y[2], y[3], self.ref, self.exp.Pc, self.cs))
+        row[0] = t
+        row[1] = u
+        row[2], row[3], row[4], row[5], row[6] = y[0], y[2], y[3], y[1], y[4]
+        row[7:7 + len(self.ref)] = self.ref
+        row[7 + len(self.ref)] = self.cs[ctl.S_VHAT]
+        row[8 + len(self.ref)] = self.cs[ctl.S_FD]
+        return u
+
+    def warm_up(self, y):
+        cs = self.cs.copy()
+        self.compute(0, 0.0, y, np.zeros(len(self.columns)))
+        self.cs[:] = cs
+
+    def advance(self, t):
+        pass
+
+    def close(self):
+        pass
+
+
+def slave_descriptions(fmu_dir=None, backend="fmu", path=None):
+    """Candidate descriptions of the slave: a given XML file, or those of the
+    plant FMUs this master has (HydraulicPlant, then HydraulicRig)."""
+    if path:
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except OSError as exc:
+            raise BenchError(f"{path}: cannot read the slave description ({exc.strerror})") from None
+        try:
+            return [dcp.parse_slave_description(text)]
+        except ValueError as exc:
+            raise BenchError(f"{path}: {exc}") from None
+    from .slave import CorePlantModel, FmuPlantModel
+    if backend == "core":
+        return [CorePlantModel().description(500.0, "", 0)]
+    from bench.master import DEFAULT_FMU_DIR
+    d = Path(fmu_dir) if fmu_dir else DEFAULT_FMU_DIR
+    out = []
+    for name in ("HydraulicPlant", "HydraulicRig"):
+        p = d / f"{name}.fmu"
+        if p.is_file():
+            out.append(FmuPlantModel(name, p).description(500.0, "", 0))
+    if not out:
+        raise BenchError(f"{d}: no HydraulicPlant.fmu to describe the slave (build the FMUs "
+                         f"with `python build_fmus.py`, or pass --slave-description)")
+    return out
+
+
+# --- the master ---------------------------------------------------------------------
+
+class HilMaster:
+    """DCP master of one plant slave, closing the loop with a controller side."""
+
+    def __init__(self, exp, side, plant, bind=("127.0.0.1", 0), timeout=2.0,
+                 window=DEFAULT_WINDOW, faults=None, log=log_stderr, spin_ns=None,
+                 retries=5, retry_s=0.2, mute_after=None):
+        self.exp = exp
+        self.side = side
+        self.plant = plant
+        self.link = dcp.Link(bind, peer=plant, faults=faults)
+        self.timeout = float(timeout)
+        self.window = float(window)
+        self.log = log
+        self.spin_ns = spin_ns
+        self.retries = retries
+        self.retry_s = retry_s
+        self.mute_after = mute_after
+        self.seq = 0
+        self.slave_state = None
+        self.desc = None
+        self.channel = InputChannel()
+        self.timing = None
+        self.stale = []
+        self.events = []
+        self.malformed_log = 0
+
+    # -- control transactions
+    def _rx_control(self, data):
+        """Bookkeeping of a response/notification; returns the decoded PDU or None."""
+        try:
+            pdu = dcp.decode(data)
+        except dcp.MalformedPdu as exc:
+            self._malformed(exc)
+            return None
+        if pdu.type == PduType.NTF_state_changed:
+            self.slave_state = State(pdu.state_id) if pdu.state_id in State._value2member_map_ \
+                else pdu.state_id
+        return pdu
+
+    def _malformed(self, exc):
+        self.channel.counts["malformed"] += 1
+        n = self.channel.counts["malformed"]
+        if n <= 5 or n % 100 == 0:
+            self.log(f"malformed datagram from the plant dropped ({exc}); {n} so far")
+
+    def request(self, ptype, state=None, what=None, wait=None, **fields):
+        """Send a control PDU, wait for its RSP_ack (retransmitting), and for the
+        slave to reach ``state`` (NTF_state_changed) if given."""
+        self.seq = (self.seq + 1) & 0xFFFF
+        seq = self.seq
+        if ptype != PduType.STC_register:
+            fields.setdefault("receiver", SLAVE_ID)
+        data = dcp.encode(ptype, seq=seq, **fields)
+        name = what or PduType(ptype).name
+        acked = False
+        for attempt in range(self.retries + 1):
+            self.link.send(data)
+            t_end = time.monotonic() + self.retry_s
+            while time.monotonic() < t_end:
+                pkt = self.link.recv(max(1e-4, t_end - time.monotonic()))
+                if pkt is None:
+                    continue
+                pdu = self._rx_control(pkt[0])
+                if pdu is None:
+                    continue
+                if pdu.type == PduType.RSP_ack and pdu.resp_seq == seq:
+                    acked = True
+                elif pdu.type == PduType.RSP_nack and pdu.resp_seq == seq:
+                    err = Error(pdu.error) if pdu.error in Error._value2member_map_ else pdu.error
+                    raise HilError(self._nack_message(name, err))
+                if acked and (state is None or self.slave_state == state):
+                    return pdu
+            if acked:
+                break
+        if not acked:
+            raise HilError(f"no DCP slave answers at {self.plant[0]}:{self.plant[1]} "
+                           f"({name} unacknowledged after {self.retries + 1} tries; is "
+                           f"`python -m bench hil plant --bind {self.plant[0]}:{self.plant[1]}` "
+                           f"running?)")
+        # acked, but the state notification has not come yet
+        t_end = time.monotonic() + (wait or self.timeout)
+        while self.slave_state != state and time.monotonic() < t_end:
+            pkt = self.link.recv(0.05)
+            if pkt is None:
+                continue
+            pdu = self._rx_control(pkt[0])
+            if pdu is not None and pdu.type == PduType.RSP_nack and pdu.resp_seq == seq:
+                err = Error(pdu.error) if pdu.error in Error._value2member_map_ else pdu.error
+                raise HilError(self._nack_message(name, err) + " (see the plant's log)")
+        if self.slave_state != state:
+            raise HilError(f"slave did not reach {state.name} after {name} (state "
+                           f"{getattr(self.slave_state, 'name', self.slave_state)})")
+        return None
+
+    def _nack_message(self, name, err):
+        ename = getattr(err, "name", err)
+        hint = ""
+        if err == Error.INVALID_UUID:
+            hint = " (the slave serves another model than this description)"
+        return f"slave refused {name}: {ename}{hint}"
+
+    # -- setup
+    def connect(self, descriptions):
+        """Register with the first description whose uuid the slave accepts, and
+        configure it; the slave ends in CONFIGURED with its initial outputs sent."""
+        last = None
+        for desc in descriptions:
+            try:
+                self.request(PduType.STC_register, State.CONFIGURATION, receiver=SLAVE_ID,
+                             state_id=State.ALIVE, uuid=desc.uuid.bytes, op_mode=dcp.OpMode.SRT,
+                             major=dcp.MAJOR_VERSION, minor=dcp.MINOR_VERSION)
+                self.desc = desc
+                break
+            except HilError as exc:
+                last = exc
+                if "INVALID_UUID" not in str(exc):
+                    raise
+        if self.desc is None:
+            raise HilError(f"{last}; tried {', '.join(d.name for d in descriptions)}")
+        desc = self.desc
+        self.log(f"registered with {desc.name} at {self.plant[0]}:{self.plant[1]}")
+        st = State.CONFIGURATION
+        rate = round(1.0 / self.exp.Ts)
+        self.request(PduType.CFG_time_res, numerator=1, denominator=int(rate))
+        self.request(PduType.CFG_input, data_id=DATA_COMMAND, pos=0, target_vr=desc.var("u").vr,
+                     source_data_type=dcp.DataType.float64)
+        for i, n in enumerate(PLANT_OUTPUTS):
+            self.request(PduType.CFG_output, data_id=DATA_SENSORS, pos=i, source_vr=desc.var(n).vr)
+        self.request(PduType.CFG_steps, steps=1, data_id=DATA_COMMAND)
+        self.request(PduType.CFG_steps, steps=1, data_id=DATA_SENSORS)
+        host, port = self.link.addr
+        self.request(PduType.CFG_target_network_information, data_id=DATA_SENSORS,
+                     transport_protocol=dcp.UDP_IPv4, port=port, ip=dcp.ip_to_u32(host))
+        self.request(PduType.CFG_source_network_information, data_id=DATA_COMMAND,
+                     transport_protocol=dcp.UDP_IPv4, port=self.plant[1],
+                     ip=dcp.ip_to_u32(self.plant[0]))
+        for name, value in self.plant_parameters().items():
+            try:
+                v = desc.var(name)
+            except KeyError:
+                raise HilError(f"slave {desc.name} has no parameter '{name}'") from None
+            raw = dcp.encode_value(v.dtype, int(value) if v.dtype != dcp.DataType.float64
+                                   else float(value))
+            self.request(PduType.CFG_parameter, what=f"CFG_parameter {name}",
+                         parameter_vr=v.vr, source_data_type=v.dtype, value=raw)
+        self.request(PduType.STC_prepare, State.PREPARED, state_id=st)
+        # instantiating and initialising the FMU (and its warm-up step) may take seconds
+        self.request(PduType.STC_configure, State.CONFIGURED, state_id=State.PREPARED,
+                     wait=max(self.timeout, 60.0))
+        self.request(PduType.STC_initialize, State.INITIALIZED, state_id=State.CONFIGURED,
+                     wait=max(self.timeout, 60.0))
+        self.request(PduType.STC_send_outputs, State.CONFIGURED, state_id=State.INITIALIZED)
+
+    def plant_parameters(self):
+        from bench.master import plant_parameters
+        return plant_parameters(self.exp)
+
+    # -- the run
+    def run(self, n=None):
+        """Run n samples (default: the experiment's) in real time; returns the record array."""
+        exp, side, link, ch = self.exp, self.side, self.link, self.channel
+        n = exp.n if n is None else int(n)
+        Ts = exp.Ts
+        y0 = self.exp.y0
+        from hydroservo.plant import fluid_force
+        side.warm_up((y0[0], y0[1], y0[2], y0[3], float(fluid_force(y0, self.exp.P))))
+        self.request(PduType.STC_run, State.SYNCHRONIZED, state_id=State.CONFIGURED, start_time=0)
+        self.seq = (self.seq + 1) & 0xFFFF
+        run_pdu = dcp.encode(PduType.STC_run, seq=self.seq, receiver=SLAVE_ID,
+                             state_id=State.SYNCHRONIZED, start_time=0)
+        cmd = dcp.DataCodec(DATA_COMMAND, [dcp.DataType.float64])
+        sens = dcp.DataCodec(DATA_SENSORS, [dcp.DataType.float64] * len(PLANT_OUTPUTS))
+        s_size, s_unpack = sens.size, sens.struct.unpack
+        cols = side.columns
+        rec = np.full((n, len(cols) + 1), np.nan)
+        self.columns = cols + ("y_age",)
+        pacer = Pacer(Ts, **({"spin_ns": self.spin_ns} if self.spin_ns is not None else {}))
+        timing = self.timing = Timing(Ts, max(1024, n))
+        clock = time.perf_counter_ns
+        window_ns = int(self.window * Ts * 1e9)
+        timeout_ns = int(self.timeout * 1e9)
+        period = pacer.period_ns
+        plant = self.plant
+        mute_k = None if self.mute_after is None else int(round(self.mute_after / Ts))
+        # start: STC_run, then y_0 fixes the phase
+        gc.collect()
+        link.send(run_pdu)
+        t_end = time.monotonic() + max(self.timeout, 1.0)
+        y = None
+        acked = False
+        while y is None:
+            pkt = link.recv(0.05)
+            if time.monotonic() > t_end:
+                raise HilError(f"plant at {plant[0]}:{plant[1]} did not start running "
+                               f"(no outputs within {max(self.timeout, 1.0):g} s)")
+            if pkt is None:
+                if not acked:
+                    link.send(run_pdu)
+                continue
+            data = pkt[0]
+            if len(data) == s_size and data[0] == 0xF0:
+                vals = s_unpack(data)
+                if vals[2] == DATA_SENSORS and vals[1] == 0:
+                    r = clock()
+                    ch.accept(0, vals[3:], r, 0)
+                    y = vals[3:]
+                    pacer.start(r)
+                    continue
+            pdu = self._rx_control(data)
+            if pdu is not None and pdu.type == PduType.RSP_ack and pdu.resp_seq == self.seq:
+                acked = True
+            elif pdu is not None and pdu.type == PduType.RSP_nack and pdu.resp_seq == self.seq:
+                raise HilError(self._nack_message("STC_run", Error(pdu.error)))
+        timing.wall_start_ns = pacer.t0_ns
+        last_rx = clock()
+        block_min = None
+        ended = None
+        with quiet_gc(collect=False):
+            for k in range(n):
+                now, late = pacer.wait(k)
+                deadline = pacer.deadline(k)
+                c_wait_end = deadline + window_ns
+                while ch.highest < k:
+                    rest = c_wait_end - clock()
+                    if rest <= 0:
+                        break
+                    pkt = link.recv(rest * 1e-9)
+                    if pkt is None:
+                        break
+                    data = pkt[0]
+                    if len(data) == s_size and data[0] == 0xF0:
+                        vals = s_unpack(data)
+                        if vals[2] == DATA_SENSORS:
+                            r = clock()
+                            last_rx = r
+                            before = ch.highest
+                            ch.accept(vals[1], vals[3:], r, k)
+                            if ch.highest > before:
+                                cand = r - ch.highest * period
+                                if cand < pacer.t0_ns:
+                                    pacer.t0_ns = cand
+                                block_min = cand if block_min is None else min(block_min, cand)
+                            continue
+                    pdu = self._rx_control(data)
+                    if pdu is None:
+                        continue
+                    last_rx = clock()
+                    if pdu.type == PduType.NTF_state_changed and pdu.state_id != State.RUNNING:
+                        ended = (f"plant left RUNNING (state "
+                                 f"{getattr(self.slave_state, 'name', self.slave_state)}) at "
+                                 f"t = {k * Ts:.3f} s")
+                        break
+                if ended:
+                    break
+                c1 = clock()
+                if c1 - last_rx > timeout_ns:
+                    ended = (f"plant at {plant[0]}:{plant[1]} silent for {self.timeout:g} s: "
+                             f"run ended at t = {k * Ts:.3f} s")
+                    break
+                if ch.highest == k:
+                    ch.counts["fresh"] += 1
+                else:
+                    ch.counts["held"] += 1
+                y = ch.value
+                row = rec[k]
+                t = k * Ts
+                u = side.compute(k, t, y, row)
+                row[-1] = k - ch.highest
+                if mute_k is None or k < mute_k:
+                    link.send_data(cmd.pack(k, (u,)), k)
+                side.advance(t)
+                end = clock()
+                timing.add(late, end - c1, end - now, end > deadline + period)
+                if (k + 1) % PHASE_BLOCK == 0 and block_min is not None:
+                    pacer.t0_ns = block_min  # follow a drift either way
+                    block_min = None
+        link.flush()
+        timing.wall_end_ns = clock()
+        self.samples = k + 1 if not ended else k
+        self.ended = ended
+        if ended:
+            self.events.append(ended)
+            self.log(ended)
+        return rec[:self.samples]
+
+    def stop(self):
+        """STC_stop and STC_deregister; quiet if the slave is gone already."""
+        if self.ended and "silent" in self.ended:
+            return
+        try:
+            st = self.slave_state
+            if st in (State.RUNNING, State.SYNCHRONIZED, State.CONFIGURED, State.PREPARED):
+                self.request(PduType.STC_stop, State.STOPPED, state_id=st)
+            if self.slave_state in (State.STOPPED, State.ERROR_RESOLVED, State.CONFIGURATION):
+                self.request(PduType.STC_deregister, State.ALIVE, state_id=self.slave_state)
+        except HilError as exc:
+            self.log(f"closing the session: {exc}")
+
+    def abort(self):
+        """Best effort after a failure here: tell the slave to stop (no waiting)."""
+        st = self.slave_state
+        if st in dcp.TRANSITIONS[PduType.STC_stop]:
+            self.seq = (self.seq + 1) & 0xFFFF
+            self.link.send(dcp.encode(PduType.STC_stop, seq=self.seq, receiver=SLAVE_ID,
+                                      state_id=st))
+
+    def report(self):
+        return {"master": "controller", "backend": self.side.backend,
+                "slave": self.desc.name if self.desc else None,
+                "samples": getattr(self, "samples", 0), "ended": getattr(self, "ended", None),
+                "sensors": self.channel.report(), "faults": (self.link.faults.counts
+                                                             if self.link.faults else None),
+                "window": self.window, "events": self.events,
+                "timing": self.timing.summary() if self.timing else None}
+
+    def close(self):
+        self.link.close()
+
+
+def format_report(r):
+    s = r["sensors"]
+    lines = [f"HIL controller run against {r['slave']} ({r['backend']}): {r['samples']} samples"
+             + (f" -- {r['ended']}" if r["ended"] else ""),
+             f"  plant outputs: received {s['received']}, fresh {s['fresh']}, held {s['held']}, "
+             f"late {s['late']}, lost {s['lost']}, duplicates {s['duplicates']}, "
+             f"reordered {s['reordered']}, malformed {s['malformed']}"]
+    if r["faults"]:
+        lines.append(f"  injected on the commands: {r['faults']}")
+    if r["timing"]:
+        lines.append(format_summary(r["timing"], "  controller timing"))
+    return "\n".join(lines)
+
+
+def run_hil(scenario, plant, out=None, duration=None, controller=None, friction=None, rig=None,
+            fmu_dir=None, backend="fmu", bind=("127.0.0.1", 0), timeout=2.0,
+            window=DEFAULT_WINDOW, faults=None, slave_description=None, log=log_stderr,
+            mute_after=None, spin_ns=None):
+    """One HIL run; returns (Record, report).  Writes the trace and the
+    timing report into ``out`` if given (also after a peer vanished)."""
+    from bench.master import Record, experiment
+    exp = experiment(scenario, rig, controller, friction, duration)
+    descs = slave_descriptions(fmu_dir, backend, slave_description)
+    side = (CoreControllerSide if backend == "core" else FmuControllerSide)(exp, fmu_dir)
+    master = HilMaster(exp, side, plant, bind, timeout, window, faults, log,
+                       mute_after=mute_after, spin_ns=spin_ns)
+    try:
+        master.connect(descs)
+        data = master.run()
+        master.stop()
+    except BaseException:
+        master.abort()
+        raise
+    finally:
+        side.close()
+        master.close()
+    report = master.report()
+    meta = dict(exp.describe(), runner="HIL: controller FMUs here, plant DCP slave over UDP",
+                master=("real time 500 Hz; row k = plant samples at t_k (DAT sequence k) and "
+                        "u_k computed from them (docs/INTERFACES.md); a lost y_k is held"),
+                plant=f"{plant[0]}:{plant[1]}", slave=report["slave"])
+    rec = Record(master.columns, np.ascontiguousarray(data), meta)
+    if out is not None:
+        write_outputs(out, rec, report, master, exp)
+    if report["ended"]:
+        raise HilError(report["ended"] + (f" (partial trace in {out})" if out else ""))
+    return rec, report
+
+
+def write_outputs(out, rec, report, master, exp):
+    from bench.traces import write_trace
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cols = {c: rec[c] for c in rec.columns}
+    sidecar = {"experiment": exp.scenario.name, "rate": 1.0 / exp.Ts,
+               "controller": exp.controller, "notes": rec.meta["master"],
+               "hil": {k: report[k] for k in ("slave", "samples", "ended", "sensors", "faults")}}
+    if len(rec) >= 2:
+        write_trace(out / "trace.csv", cols, comments=[
+            f"HIL run of scenario {exp.scenario.name}: {exp.scenario.description}",
+            f"plant: {rec.meta['slave']} at {rec.meta['plant']} (DCP 1.0 over UDP, soft real time)",
+            "y_age: samples since the plant output used in this row was sent (0 = fresh)"],
+            sidecar=sidecar)
+    text = format_report(report)
+    (out / "timing.txt").write_text(text + "\n", encoding="utf-8")
+    (out / "timing.json").write_text(json.dumps(report, indent=2, default=str) + "\n",
+                                     encoding="utf-8")
+    if master.desc is not None:
+        (out / "slave_description.xml").write_text(dcp.slave_description_xml(master.desc),
+                                                   encoding="utf-8")
+    if master.timing is not None and master.timing.n:
+        lateness_histogram(out / "lateness.png", {"controller": master.timing},
+                           title=f"HIL start lateness, scenario {exp.scenario.name}")
