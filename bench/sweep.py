@@ -518,7 +518,10 @@ def run_sweep(spec, out, scheduler=None, workers=2, resume=False, chunk=None,
     todo = [c for c in cases if c.case_id not in done]
     size = int(chunk or spec.chunk)
     n_workers = max(1, int(workers))
-    threads = 0 if in_process else max(1, (os.cpu_count() or 1) // n_workers)
+    # numba threads per task: all cores in process; the cores shared out over a
+    # LocalCluster's single-threaded workers; 1 on a remote cluster (its
+    # workers run as many tasks at once as they have threads)
+    threads = 0 if in_process else 1 if scheduler else max(1, (os.cpu_count() or 1) // n_workers)
     tasks = [dict(scenario=spec.scenarios[cs[0].scenario], rig=spec.rig, cases=cs,
                   metrics=spec.metrics, settle=spec.settle, duration=spec.duration,
                   controller=spec.controller, friction=spec.friction, threads=threads,
@@ -635,6 +638,8 @@ def sensitivity(spec, rows):
                     high = 100.0 * (vals.get(float(hi_l), math.nan) - b) / b if b else math.nan
                     score = np.nanmax(np.abs([low, high])) if np.isfinite([low, high]).any() else math.nan
                     res[p.target] = dict(score=float(score), low=low, high=high, base=b,
+                                         low_abs=vals.get(float(lo_l), math.nan) - b,
+                                         high_abs=vals.get(float(hi_l), math.nan) - b,
                                          levels=sorted(vals.items()))
             else:
                 X = np.array([[_float(r[p.target]) for p in spec.parameters] for r in srows])
@@ -652,6 +657,27 @@ def sensitivity(spec, rows):
                     res[p.target] = dict(score=float(abs(c)), low=math.nan, high=math.nan,
                                          base=math.nan, src=float(c))
             out[(sname, m)] = res
+    return out
+
+
+def numerical_floor(spec):
+    """{(scenario, metric): % change of the nominal metric when n_sub is doubled}.
+
+    The closed loop with stick-slip can amplify integration differences
+    (tests/test_numerics.py: "hunting" on steps and paths); a sensitivity
+    no larger than a few times this floor is not resolved.
+    """
+    out = {}
+    for sname, sc in spec.scenarios.items():
+        b = bt.make_batch(sc, [{}, {}], spec.rig, spec.controller, spec.friction, spec.duration)
+        b.n_sub[1] *= 2
+        rec = b.run()
+        m1 = mt.evaluate(rec[0], sc, spec.metrics, settle=spec.settle)
+        m2 = mt.evaluate(rec[1], sc, spec.metrics, settle=spec.settle)
+        for m in spec.metrics:
+            a, c = m1[m], m2[m]
+            out[(sname, m)] = (100.0 * abs(c - a) / abs(a) if a not in (None, 0.0) and c is not None
+                               and math.isfinite(a) and math.isfinite(c) else math.nan)
     return out
 
 
@@ -781,11 +807,17 @@ def paper_comparison(spec, sens, metric=None):
     return lines
 
 
-def write_report(out, spec, rows=None):
-    """Figures and DIR/report.md from DIR/results.csv; returns (report path, figures)."""
+def write_report(out, spec, rows=None, numerics=True):
+    """Figures and DIR/report.md from DIR/results.csv; returns (report path, figures).
+
+    With ``numerics`` the nominal point of each scenario is also run at
+    twice the sub-steps (:func:`numerical_floor`) and the report flags
+    effects that do not stand out of that floor.
+    """
     out = Path(out)
     rows = read_results(out / "results.csv", spec.columns) if rows is None else rows
     sens = sensitivity(spec, rows)
+    floor = numerical_floor(spec) if numerics else {}
     figs = _figures(out, spec, rows, sens)
     failed = [r for r in rows if r["status"] != "ok"]
     L = [f"# Sweep `{spec.name}`", ""]
@@ -802,16 +834,27 @@ def write_report(out, spec, rows=None):
         rank = sorted(res, key=lambda t: -(res[t]["score"] if not math.isnan(res[t]["score"]) else -1))
         if spec.design == "oat":
             base = next(iter(res.values()))["base"] if res else math.nan
-            L.append(f"### {sname} / {m} (nominal {base:.4g})")
-            L += ["", "| parameter | change at - level, % | change at + level, % |", "|---|---|---|"]
+            fl = floor.get((sname, m), math.nan)
+            L.append(f"### {sname} / {m} (nominal {base:.4g}"
+                     + (f"; numerical floor {fl:.2g} %" if not math.isnan(fl) else "") + ")")
+            L += ["", "| parameter | change at - level, % | change at + level, % "
+                  "| change at - level | change at + level | resolved |",
+                  "|---|---|---|---|---|---|"]
             for t in rank:
-                L.append(f"| {t} | {res[t]['low']:+.1f} | {res[t]['high']:+.1f} |")
+                resolved = ("" if math.isnan(fl) else
+                            "yes" if res[t]["score"] > 3.0 * fl else "**no** (< 3x floor)")
+                L.append(f"| {t} | {res[t]['low']:+.1f} | {res[t]['high']:+.1f} "
+                         f"| {res[t]['low_abs']:+.3g} | {res[t]['high_abs']:+.3g} | {resolved} |")
         else:
             L.append(f"### {sname} / {m}")
             L += ["", "| parameter | standardised regression coefficient |", "|---|---|"]
             for t in rank:
                 L.append(f"| {t} | {res[t].get('src', math.nan):+.3f} |")
         L.append("")
+    if floor:
+        L += ["Numerical floor: change of the nominal metric when the RK4 sub-steps per "
+              "sample are doubled (stick-slip can make the closed loop chaotic, see "
+              "tests/test_numerics.py); an effect is *resolved* when it exceeds 3x the floor.", ""]
     L += ["## Comparison with the paper", ""] + paper_comparison(spec, sens) + [""]
     L += ["## Figures", ""] + [f"![{f.stem}]({f.name})" for f in figs] + [""]
     if failed:
