@@ -681,10 +681,16 @@ def numerical_floor(spec):
     return out
 
 
-def _peak_speed(scenario):
+def _peaks(scenario):
+    """(peak |v_ref| m/s, peak |a_ref| m/s^2) of a scenario's reference."""
     from hydroservo import trajectory as traj
     t = np.arange(0.0, scenario.duration, 0.002)
-    return float(np.max(np.abs(traj.sample(scenario.trajectory_vector(), t)[:, 1])))
+    ref = traj.sample(scenario.trajectory_vector(), t)
+    return float(np.max(np.abs(ref[:, 1]))), float(np.max(np.abs(ref[:, 2])))
+
+
+def _peak_speed(scenario):
+    return _peaks(scenario)[0]
 
 
 def _category(target):
@@ -760,7 +766,8 @@ def paper_comparison(spec, sens, metric=None):
     for s in sorted(speeds, key=speeds.get):
         res = sens[(s, metric)]
         rank = sorted((t for t in res if not math.isnan(res[t]["score"])), key=lambda t: -res[t]["score"])
-        lines.append(f"- `{s}` (peak reference speed {speeds[s]:.3f} m/s): "
+        lines.append(f"- `{s}` (peak reference speed {speeds[s]:.3f} m/s, acceleration "
+                     f"{_peaks(spec.scenarios[s])[1]:.3g} m/s^2): "
                      + ", ".join(f"{t} {res[t]['score']:.3g}" for t in rank))
     lines.append("")
     cats = {p.target: _category(p.target) for p in spec.parameters}
