@@ -348,7 +348,7 @@ def _row(case, metric_names, metric_values, status, error=""):
     for m in metric_names:
         row[m] = None if metric_values is None else metric_values.get(m)
     row["status"] = status
-    row["error"] = error
+    row["error"] = " ".join(str(error).split())  # one line in the CSV
     return row
 
 
@@ -506,10 +506,15 @@ def run_sweep(spec, out, scheduler=None, workers=2, resume=False, chunk=None,
     if results.exists():
         if not resume:
             raise SweepError(f"{results} exists; use --resume to complete it or another --out")
-        ids = {c.case_id for c in cases}
+        ids = {c.case_id: c for c in cases}
         seen = set()
         for r in read_results(results, columns):
-            if r["case_id"] in ids and r["case_id"] not in seen:
+            c = ids.get(r["case_id"])
+            if c is not None and r["label"] != c.label:
+                raise SweepError(f"{results}: case {c.case_id} is '{r['label']}' there but "
+                                 f"'{c.label}' in this spec: it was written by another spec; "
+                                 f"use another --out directory")
+            if c is not None and r["case_id"] not in seen:
                 seen.add(r["case_id"])
                 kept.append(r)
     if Path(spec.source).is_file() and Path(spec.source).resolve() != (out / "spec.toml").resolve():
