@@ -200,3 +200,11 @@ def test_shipped_paper_spec():
     spec = sw.load_spec(Path(sw.__file__).parent / "sweeps" / "paper_sensitivity.toml")
     assert spec.design == "oat" and len(spec.cases()) == 17 * 4
     assert {p.target for p in spec.parameters} == {"model.c", "model.beta", "model.mass", "model.coulomb"}
+
+
+def test_resume_refuses_another_specs_results(spec_file, tmp_path):
+    sw.run_sweep(spec_file, tmp_path, in_process=True, progress=False, stop_after=1)
+    other = tmp_path / "other.toml"
+    other.write_text(SPEC.replace("levels = [-0.2, 0.2]", "levels = [-0.1, 0.1]"))
+    with pytest.raises(sw.SweepError, match="another spec"):
+        sw.run_sweep(other, tmp_path, in_process=True, progress=False, resume=True)
