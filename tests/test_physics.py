@@ -100,13 +100,15 @@ def _locked_solution(P, u, x, p1_0, p2_0):
     return lambda t: (P[PR] + (r1 - k1 * t) ** 2, P[PS] - (r2 - k2 * t) ** 2)
 
 
+@pytest.mark.parametrize("n_sub", [None, 1])
 @pytest.mark.parametrize("u", [0.002, -0.002])
-def test_breakaway_instant_and_locked_pressures(P, Ts, p_eq, u):
+def test_breakaway_instant_and_locked_pressures(P, Ts, p_eq, u, n_sub):
     """A small constant opening ramps the fluid force of a stuck piston.  The
     pressures follow the closed-form locked solution, the piston stays put
     until F reaches the band edge at t*, then slides; the velocity one sample
     later matches (dF/dt)*(t - t*)^2/(2m), i.e. the breakaway was located
-    inside the step rather than at a sub-step boundary."""
+    inside the step rather than at a sub-step boundary (a late breakaway by
+    d gives (dF/dt)*((t - t*)^2 - d^2)/(2m): visible with one 2 ms sub-step)."""
     P[C1], P[C2], P[C3], P[C4] = 3.0e-7, 3.2e-7, 3.6e-7, 3.8e-7   # branches distinguishable
     P[FC_NEG] = P[FS_NEG] = 300.0
     x0 = 0.61
@@ -114,7 +116,7 @@ def test_breakaway_instant_and_locked_pressures(P, Ts, p_eq, u):
     edge = P[FC_POS] if u > 0 else -P[FC_NEG]
     force = lambda t: P[A1] * sol(t)[0] - P[A2] * sol(t)[1]
     t_star = brentq(lambda t: force(t) - edge, 0.0, 1.0, xtol=1e-15)
-    plant = Plant(P, Ts, x0=x0, p1_0=p_eq[0], p2_0=p_eq[1])
+    plant = Plant(P, Ts, n_sub=n_sub, x0=x0, p1_0=p_eq[0], p2_0=p_eq[1])
     n = int(t_star / Ts) + 3
     states, modes = record_plant(plant, np.full(n, u))
     t = np.arange(n + 1) * Ts
