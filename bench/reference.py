@@ -99,6 +99,18 @@ class Case:
                     n=self.scenario.n_samples(Ts), Ts=Ts, n_sub=plant.substeps(P, Ts),
                     rig_source=rig.source)
 
+    def fingerprint(self, setup=None):
+        """sha256 of everything the run depends on (P, Pc, Pt, y0, mode0, n, Ts):
+        a stored reference whose fingerprint differs is stale."""
+        import hashlib
+        s = self.setup() if setup is None else setup
+        h = hashlib.sha256()
+        for key in ("P", "Pc", "Pt", "y0"):
+            h.update(np.ascontiguousarray(s[key], dtype="<f8").tobytes())
+        h.update(np.array([s["mode0"], s["n"]], dtype="<i8").tobytes())
+        h.update(np.array([s["Ts"]], dtype="<f8").tobytes())
+        return h.hexdigest()
+
     @property
     def has_input(self):
         """True for cases driven by an external command signal u_ref."""
@@ -336,12 +348,31 @@ def write_reference(name, rec, setup, case, directory=REFERENCE_DIR, extra=None)
         rig_parameters="nominal rig, effects off (hydroservo.rig.nominal_rig())",
         columns=dict(zip(cols, ["s", "m", "m/s", "Pa", "Pa", "N", "1"])),
         input_file=p["inp"].name if case.has_input else None,
+        scenario_spec=_jsonable(case.scenario.spec),
+        fingerprint=case.fingerprint(setup),
         generated=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     )
     if extra:
         meta.update(extra)
     p["json"].write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
     return p
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    return obj
+
+
+def is_stale(ref, case=None):
+    """True when the stored reference was computed for other inputs than the
+    current scenario/controller/rig give (its fingerprint differs)."""
+    case = get_case(ref.name) if case is None else case
+    return ref.meta.get("fingerprint") != case.fingerprint()
 
 
 def _rig_label(source):

@@ -283,6 +283,12 @@ def check_scenarios(names=None, runner=in_process_runner, directory=None, progre
     for name in names:
         ref = refmod.load_reference(name, directory)
         case = refmod.get_case(name)
+        if refmod.is_stale(ref, case):
+            res = TubeResult("-", False, np.inf, np.nan, np.nan, np.nan, np.nan, 1.0, 0, False,
+                             "stale reference: the scenario, controller or rig changed since it was "
+                             f"made (python -m bench reference --regenerate --only {name})")
+            results.append(CheckResult(name, "stale", res))
+            continue
         try:
             trace = runner(case)
         except BenchError as exc:  # the run failed: a failed row, the others go on

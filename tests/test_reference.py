@@ -169,3 +169,26 @@ def test_json_is_small_and_valid():
         meta = json.loads((R.REFERENCE_DIR / f"{name}_ref.json").read_text())
         assert meta["name"] == name
         assert meta["rig"].startswith("hydroservo/nominal.toml")
+
+
+def test_stored_references_are_not_stale():
+    """Every stored reference was made for the current scenario, controller
+    and rig (else: python -m bench reference --regenerate --only NAME)."""
+    stale = [n for n in CASES if R.is_stale(R.load_reference(n), CASES[n])]
+    assert not stale
+
+
+def test_fingerprint_sees_a_changed_scenario():
+    from dataclasses import replace
+    case = CASES["force_sine_20hz"]
+    other = R.Case(case.name, replace(case.scenario, duration=0.6), case.controller)
+    assert other.fingerprint() != case.fingerprint()
+
+
+def test_reference_command_lists(capsys):
+    from bench.cli import main
+    assert main(["reference"]) == 0
+    out = capsys.readouterr().out
+    for name in ("force_sine_20hz", "path_p", "step_rise_0.15s"):
+        assert name in out
+    assert "STALE" not in out and "missing" not in out

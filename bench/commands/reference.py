@@ -49,7 +49,12 @@ def _list(directory, only):
         pred = "all" if h is None else f"{h:.3f} s"
         d = meta.get("solver_stats", {}).get("rk4_max_abs_diff", {})
         dd = (f"{d['x']:.2g} m / {max(d['p1'], d['p2']):.2g} Pa" if d else "-")
-        note = "" if name in known else "  (stale: not a known case)"
+        if name not in known:
+            note = "  (stale: not a known case)"
+        elif meta.get("fingerprint") != known[name].fingerprint():
+            note = "  STALE: inputs changed, regenerate"
+        else:
+            note = ""
         print(f"{name:26s} {_age(now - p['csv'].stat().st_mtime):>8s} {size / 1024:7.0f} kB "
               f"{rows:6d} {pred:>12s}  {dd}{note}")
     return 0
