@@ -26,9 +26,20 @@ resting v) does not get a zero-width tube.  Floors (:data:`FLOORS`):
 
     x  1e-6 m      v  1e-4 m/s     p1, p2  1 kPa     F  2 N      u  1e-4
 
-They sit above the fixed-step RK4 error of the FMUs against the Radau
-reference where the loop is not sensitive (measured: < 1e-9 m, < 0.1 Pa),
-and far below the effect of a 1 % parameter change (tests/test_tube.py).
+They sit well above the fixed-step RK4 error of the FMUs against the Radau
+reference (measured over all scenarios: max |dx| <= 6e-8 m and max |dp| <=
+90 Pa, the larger figures where a chamber sits at the cavitation floor;
+1e-10 m and 0.01 Pa elsewhere) and below the effect of a 1 % change of beta
+or c1 (tests/test_tube.py).  With the relative part switched off
+(``python -m bench check --rel-tol 0``) the FMU runs still pass on the floors
+alone, up to the predictability horizon.
+
+Runs that are not reproducible to the end (a position loop hunting in
+stick-slip at rest is exponentially sensitive: a 1 mPa change of an initial
+pressure grows to 0.1 MPa within a second) carry a horizon in their
+reference (``predictable_until``, see :func:`bench.reference.predictability`):
+:func:`check_trace` applies the tube up to it, and after it only a loose
+tube on x and v (+-LOOSE_WINDOW s, LOOSE_FACTOR x dy).
 """
 from dataclasses import dataclass
 
