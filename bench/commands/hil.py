@@ -105,22 +105,18 @@ def run(args):
 
 def run_plant(args):
     import sys
-    from bench.hil.slave import PlantSlave, open_plant_model, write_reports, DEFAULT_WINDOW
+    from bench.hil.slave import PlantSlave, open_plant_model, DEFAULT_WINDOW
     from hydroservo.errors import BenchError
     bind = _addr(args.bind or DEFAULT_ADDR, "--bind")
     model = open_plant_model(args.role, args.fmu_dir, args.backend)
     try:
         slave = PlantSlave(model, bind, timeout=args.timeout, watchdog=args.watchdog,
                            window=args.window if args.window is not None else DEFAULT_WINDOW,
-                           faults=_faults(args), describe=args.describe)
+                           faults=_faults(args), describe=args.describe, report_path=args.report)
     except OSError as exc:
         raise BenchError(f"hil: cannot bind {bind[0]}:{bind[1]} ({exc.strerror})") from None
+    print(f"hil {args.role}: {args.scheduling}", file=sys.stderr, flush=True)
     reports = slave.serve(args.sessions, args.idle)
-    for r in reports:
-        if slave.link.faults is not None:
-            r["faults"] = dict(slave.link.faults.counts)
-    if args.report:
-        write_reports(args.report, reports)
     gone = [r for r in reports if r["ended"] != "deregistered"]
     if gone:
         print(f"hil {args.role}: {gone[-1]['ended']}", file=sys.stderr)

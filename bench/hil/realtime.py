@@ -229,3 +229,27 @@ def set_realtime_priority(priority):
     except (AttributeError, PermissionError, OSError) as exc:
         raise PermissionError(f"cannot set SCHED_FIFO priority {priority} ({exc})") from None
     return f"SCHED_FIFO priority {int(priority)}"
+
+
+class realtime_priority:
+    """Context manager: SCHED_FIFO at ``priority`` for the block (0: unchanged),
+    the previous policy restored afterwards.  ``ok`` tells whether it took."""
+
+    def __init__(self, priority):
+        self.priority = int(priority or 0)
+        self.ok = False
+
+    def __enter__(self):
+        if self.priority:
+            try:
+                self.old = (os.sched_getscheduler(0), os.sched_getparam(0))
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+                self.ok = True
+            except (AttributeError, PermissionError, OSError):
+                self.ok = False
+        return self
+
+    def __exit__(self, *exc):
+        if self.ok:
+            os.sched_setscheduler(0, self.old[0], self.old[1])
+        return False

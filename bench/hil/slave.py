@@ -233,11 +233,12 @@ class InputChannel:
     older than the highest seen -> reordered (dropped: a newer value is
     there); newer than all -> taken as the latest value, and counted late
     when it is older than the sample it arrives for.  Lost = ids below the
-    highest that never arrived (known at the end).
+    highest (and above the lowest) that never arrived (known at the end).
     """
 
     def __init__(self):
         self.highest = -1
+        self.lowest = None
         self.value = None
         self.seen = bytearray(4096)
         self.counts = {"received": 0, "fresh": 0, "duplicates": 0, "reordered": 0, "late": 0,
@@ -263,6 +264,8 @@ class InputChannel:
             self.counts["duplicates"] += 1
             return
         self.seen[idx] = 1
+        if self.lowest is None or idx < self.lowest:
+            self.lowest = idx
         if idx < self.highest:
             self.counts["reordered"] += 1
             return
@@ -275,7 +278,8 @@ class InputChannel:
     def lost(self):
         if self.highest < 0:
             return 0
-        return (self.highest + 1) - sum(self.seen[:self.highest + 1])
+        lo = self.lowest
+        return (self.highest + 1 - lo) - sum(self.seen[lo:self.highest + 1])
 
     def report(self):
         out = dict(self.counts)
@@ -295,8 +299,9 @@ class PlantSlave:
 
     def __init__(self, model, bind=("127.0.0.1", 0), rate=500.0, timeout=2.0, watchdog=0.05,
                  window=DEFAULT_WINDOW, faults=None, log=log_stderr, spin_ns=None,
-                 describe=None):
+                 describe=None, report_path=None):
         self.model = model
+        self.report_path = report_path
         self.link = dcp.Link(bind, faults=faults)
         self.addr = self.link.addr
         self.desc = model.description(rate, self.addr[0], self.addr[1])
@@ -396,6 +401,7 @@ class PlantSlave:
             self.last_response = self._early + out
         for r in out:
             self.link.send(r, addr)
+        self.last_rx_ns = time.perf_counter_ns()  # silence counts from the end of our work
 
     def _malformed(self, exc, addr):
         self.channel.counts["malformed"] += 1
@@ -626,7 +632,11 @@ class PlantSlave:
                     self.log(f"no master registered within {idle:g} s: exiting")
                     return self.reports
             report = self._session()
+            if self.link.faults is not None:
+                report["faults"] = dict(self.link.faults.counts)
             self.reports.append(report)
+            if self.report_path:
+                write_reports(self.report_path, self.reports)
             done += 1
         return self.reports
 
@@ -685,6 +695,8 @@ class PlantSlave:
                 time.sleep(delay)
         k = 0
         recv = link.recv
+        self.log(f"running: {self.in_names} in (data id {self.in_id}), {self.out_names} out "
+                 f"(data id {self.out_id}) to {target[0]}:{target[1]}")
         with quiet_gc():
             t0 = pacer.start()
             timing.wall_start_ns = t0
