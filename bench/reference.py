@@ -22,6 +22,14 @@ After an event the integration restarts in the new mode from the event
 instant.  The valve command is saturated to +-u_max as
 :func:`hydroservo.plant.advance` does.
 
+Predictability: where the closed loop is exponentially sensitive (the
+nonlinear position law hunting in stick-slip at rest), no two numerical
+solutions agree to the end, however accurate.  :func:`predictability`
+finds the instant from which two independent pairs of solutions (Radau at
+rtol 1e-10 vs 1e-8, RK4 at n_sub vs 2*n_sub) part by more than a tenth of
+the tube; it is stored as ``predictable_until`` and the tube check is
+strict only up to it (:mod:`bench.tube`).
+
 References are stored in the fmi-cross-check layout under
 ``bench/references/``: ``<name>_ref.csv`` (time and :data:`STORED`
 columns), ``<name>_ref.opt`` (StartTime, StopTime, StepSize, RelTol),

@@ -11,8 +11,6 @@ def add_arguments(p):
     p.add_argument("--only", action="append", default=None, metavar="NAME",
                    help="only this reference (repeatable); names as listed")
     p.add_argument("--dir", default=None, help="reference directory (default: bench/references)")
-    p.add_argument("--no-compare", action="store_true",
-                   help="skip the comparison with RK4 and the predictability test")
 
 
 def _age(seconds):
@@ -61,6 +59,7 @@ def _list(directory, only):
 
 
 def run(args):
+    import json
     from pathlib import Path
 
     from bench import reference as R
@@ -76,16 +75,13 @@ def run(args):
         case = R.get_case(name)
         n = case.scenario.n_samples(1.0 / 500.0)
         bar = tqdm(total=n, desc=f"[{i}/{len(names)}] {name}", unit="sample", leave=False)
-        paths, summary = R.generate(name, directory, progress=lambda k: bar.update(1),
-                                    compare=not args.no_compare)
+        paths, summary = R.generate(name, directory, progress=lambda k: bar.update(1))
         bar.close()
         msg = f"[{i}/{len(names)}] {name}: {summary['wall_s']:.1f} s, {summary['nfev']} rhs calls"
         d = summary.get("rk4_max_abs_diff")
         if d:
             msg += (f"; vs RK4 (n_sub {summary['rk4_n_sub']}): max|dx| {d['x']:.2g} m, "
                     f"max|dp| {max(d['p1'], d['p2']):.2g} Pa")
-        meta_h = None
-        import json
         meta_h = json.loads(paths["json"].read_text(encoding="utf-8")).get("predictable_until")
         if meta_h is not None:
             dh = summary["rk4_max_abs_diff_until_horizon"]
