@@ -15,7 +15,7 @@ from hydroservo.errors import ParameterError
 from hydroservo.parameters import (A1, A2, BETA, C1, C2, C3, C4, DP_LAM, FC_NEG,
                                    FC_POS, FS_NEG, FS_POS, MASS, PR, PS, P_FLOOR,
                                    STROKE, V10, V20, VISCOUS)
-from hydroservo.plant import Plant, fluid_force, rhs
+from hydroservo.plant import Plant, advance, fluid_force, replay, rhs, work_arrays
 from hydroservo.valve import flows, signed_root
 
 
@@ -296,3 +296,22 @@ def test_plant_rejects_bad_inputs(P, Ts):
 def test_fluid_force_is_eq_5(P):
     y = np.array([0.5, 0.0, 3.0e6, 2.0e6])
     assert fluid_force(y, P) == pytest.approx(3.0e6 * P[A1] - 2.0e6 * P[A2], rel=1e-15)
+
+
+def test_replay_matches_stepping(P, Ts, p_eq):
+    """plant.replay (batched, parallel) gives bit-for-bit the states of
+    stepping each window with advance, per window parameters and modes."""
+    K, T = 3, 50
+    Ps = np.tile(P, (K, 1))
+    Ps[1, MASS] *= 1.5
+    Ps[2, BETA] *= 0.7
+    y0 = np.array([[0.3, 0.0, *p_eq], [0.6, 0.1, 3e6, 2e6], [1.0, -0.2, 1e6, 4e6]])
+    mode0 = np.array([0, 1, -1])
+    u = np.random.default_rng(1).uniform(-1.2, 1.2, (K, T))
+    out = replay(Ps, y0, mode0, u, Ts, 20)
+    for k in range(K):
+        y, mode = y0[k].copy(), mode0[k]
+        w, ynew = work_arrays(4)
+        for t in range(T):
+            mode = advance(y, mode, u[k, t], Ps[k], Ts, 20, w, ynew)
+            np.testing.assert_array_equal(out[k, t], y)
