@@ -107,6 +107,11 @@ class Timing:
     def overruns(self):
         return self._overrun[:self.n]
 
+    def histogram(self):
+        """{edges_us, counts} of the start lateness (log bins, for plots of JSON reports)."""
+        return {"edges_us": HIST_EDGES_US.tolist(),
+                "counts": _hist(self.lateness / 1000.0).tolist()}
+
     def summary(self):
         """Figures of the run: µs percentiles, counts, real-time factor, load."""
         n = self.n
@@ -134,10 +139,20 @@ class Timing:
         out["rt_factor"] = (n * self.Ts / wall) if wall else math.nan
         mean_c = out["compute"]["mean_us"]
         out["headroom"] = (self.Ts * 1e6 / mean_c) if n and mean_c > 0 else math.nan
+        out["lateness_hist"] = self.histogram()
         out["loadavg_start"] = self.load_start
         out["loadavg_end"] = _loadavg()
         out["cpus"] = os.cpu_count()
         return out
+
+
+#: Bin edges of the stored lateness histogram, us (log-spaced, 0.1 us .. 1 s).
+HIST_EDGES_US = np.concatenate(([0.0], np.logspace(-1, 6, 71)))
+
+
+def _hist(us):
+    counts, _ = np.histogram(np.clip(us, 0.0, HIST_EDGES_US[-1]), bins=HIST_EDGES_US)
+    return counts
 
 
 def _loadavg():
@@ -163,6 +178,38 @@ def format_summary(s, title="timing"):
              f"  load average {s['loadavg_start']} at start, {s['loadavg_end']} at end "
              f"({s['cpus']} CPUs, shared)"]
     return "\n".join(lines)
+
+
+def lateness_histogram_from_summaries(path, summaries, title="HIL start lateness"):
+    """PNG of the stored lateness histograms of :meth:`Timing.summary` dicts
+    (``{label: summary}``), log-log."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label, s in summaries.items():
+        h = s.get("lateness_hist")
+        if not h:
+            continue
+        edges = np.asarray(h["edges_us"])
+        counts = np.asarray(h["counts"], float)
+        centers = np.sqrt(np.maximum(edges[:-1], 0.05) * edges[1:])
+        la = s["lateness"]
+        ax.step(centers, np.where(counts > 0, counts, np.nan), where="mid",
+                label=f"{label}: p50 {la['p50_us']:.0f} / p99 {la['p99_us']:.0f} / "
+                      f"max {la['max_us']:.0f} us")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("start lateness, us")
+    ax.set_ylabel("steps")
+    ax.axvline(200.0, color="grey", linestyle=":", linewidth=1)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def lateness_histogram(path, timings, title="HIL start lateness"):
