@@ -179,9 +179,15 @@ def measure(repeats=5, rig=None, fmu_dir=None, duration=PERF_DURATION):
     res["fmi_best"] = min(fmi_times)
     res["fmi_from_medians"] = sum(res["per_fmu_us_median"].values()) * 1e-6 * (exp.n - 1)
     res["load_average"] = os.getloadavg()
+    res["compiled_best"] = min(res["compiled_all"])
+    res["step_loop_best"] = min(res["step_loop_all"])
     res["rt_factor"] = sim_time / res["fmi"]
     res["ratio_fmi_compiled"] = res["fmi"] / res["compiled"]
     res["ratio_fmi_step_loop"] = res["fmi"] / res["step_loop"]
+    res["ratio_best_fmi_compiled"] = res["fmi_best"] / res["compiled_best"]
+    res["ratio_best_fmi_step_loop"] = res["fmi_best"] / res["step_loop_best"]
+    res["ratio_medians_fmi_step_loop"] = (sum(res["per_fmu_us_median"].values())
+                                          / sum(res["step_loop_parts_us_median"].values()))
     return res
 
 
@@ -207,14 +213,17 @@ def report(res):
         f"  one bare FMI call (fmi2GetReal of 1 value): {res['fmi_call_floor_us']:.2f} us (median); "
         f"the loop makes 8 calls per sample",
         f"Python step loop (Plant.step, control, evaluate; no FMI): {res['step_loop']:.3f} s"
-        f"  ({us(res['step_loop']):.1f} us per sample)",
+        f"  ({us(res['step_loop']):.1f} us per sample; best {res['step_loop_best']:.3f} s)",
         "  per part (median): " + ", ".join(f"{k} {v:.1f} us" for k, v in
                                             res["step_loop_parts_us_median"].items()),
         f"compiled loop (closed_loop.simulate):                      {res['compiled']:.4f} s"
-        f"  ({us(res['compiled']):.2f} us per sample)",
+        f"  ({us(res['compiled']):.2f} us per sample; best {res['compiled_best']:.4f} s)",
         "",
-        f"FMI overhead vs. the Python step loop (same calls, no FMI): {res['ratio_fmi_step_loop']:.2f}x",
-        f"FMI vs. the compiled in-process loop:                       {res['ratio_fmi_compiled']:.1f}x",
+        f"FMI overhead vs. the Python step loop (same calls, no FMI): {res['ratio_fmi_step_loop']:.2f}x"
+        f" (best of repeats {res['ratio_best_fmi_step_loop']:.2f}x, per-step medians "
+        f"{res['ratio_medians_fmi_step_loop']:.2f}x)",
+        f"FMI vs. the compiled in-process loop:                       {res['ratio_fmi_compiled']:.1f}x"
+        f" (best of repeats {res['ratio_best_fmi_compiled']:.1f}x)",
         "",
         f"load average at the end: {', '.join(f'{v:.1f}' for v in res['load_average'])} "
         f"on {os.cpu_count()} cores (other processes inflate the wall times)",
