@@ -15,6 +15,8 @@ from hydroservo import controller as ctl
 from hydroservo import fmu_support as fs
 from hydroservo.controller import C_TS, S_VHAT, control
 
+fs.hold_globals(globals())  # pythonfmu 0.7.0 findClass refcount bug (see fmu_support)
+
 
 class LinearController(fs.SlaveBase):
     description = "P/PD position controller (Sohl & Bobrow 1999, section VIII.B)"

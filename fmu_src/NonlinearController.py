@@ -16,6 +16,8 @@ from hydroservo import controller as ctl
 from hydroservo import fmu_support as fs
 from hydroservo.controller import C_TS, S_AHAT, S_F, S_FD, S_VHAT, control
 
+fs.hold_globals(globals())  # pythonfmu 0.7.0 findClass refcount bug (see fmu_support)
+
 #: Rig keys of the controller's model copy.
 MODEL_KEYS = ("stroke", "bore", "rod", "V10", "V20", "mass", "ps", "pr", "beta",
               "c1", "c2", "c3", "c4", "u_max")

@@ -10,6 +10,8 @@ import numpy as np
 from hydroservo import fmu_support as fs
 from hydroservo import trajectory as tr
 
+fs.hold_globals(globals())  # pythonfmu 0.7.0 findClass refcount bug (see fmu_support)
+
 KINDS = (tr.SINE, tr.STEPS, tr.FORCE_SINE)
 OUTPUT_INFO = {
     "x_ref": ("m", "reference position"),

@@ -66,33 +66,55 @@ def fmus(tmp_path_factory):
     return {m: out / f"{m}.fmu" for m in MODELS}
 
 
+# fmpy.logging.addLoggerProxy keeps ONE static logger for the process: every
+# proxied callback struct sends its messages to the Python logger registered
+# last, and once that ctypes callback is garbage-collected the next message of
+# any FMU calls freed memory.  So: one logger for the session, dispatching on
+# componentEnvironment to the instance's list.
+_LOGS = {}
+
+
+def _dispatch(env, inst, status, category, message):
+    _LOGS.setdefault(env or 0, []).append((status, (category or b"").decode(), message.decode()))
+
+
+_LOGGER = None
+
+
+def _callbacks(env):
+    global _LOGGER
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+    from fmpy.logging import addLoggerProxy
+    if _LOGGER is None:
+        _LOGGER = (fmi2CallbackLoggerTYPE(_dispatch), fmi2CallbackAllocateMemoryTYPE(calloc),
+                   fmi2CallbackFreeMemoryTYPE(free))
+    cb = fmi2CallbackFunctions()
+    cb.logger, cb.allocateMemory, cb.freeMemory = _LOGGER
+    cb.componentEnvironment = env
+    addLoggerProxy(ctypes.byref(cb))
+    return cb
+
+
 class Fmu:
     """An fmpy FMU2Slave with its variables by name and the log captured."""
 
+    _count = 0
+
     def __init__(self, path, name="inst", logging_on=False):
-        from fmpy import calloc, extract, free
-        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE,
-                               fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
-                               fmi2CallbackLoggerTYPE)
-        from fmpy.logging import addLoggerProxy
+        from fmpy import extract
+        from fmpy.fmi2 import FMU2Slave
         self.md = read_model_description(str(path))
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.dir = extract(str(path))
-        self.log = []
-
-        def logger(env, inst, status, category, message):
-            self.log.append((status, (category or b"").decode(), message.decode()))
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(logger)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(ctypes.byref(cb))
-        self._cb = cb
+        Fmu._count += 1
+        self.log = _LOGS.setdefault(Fmu._count, [])
+        self._cb = _callbacks(Fmu._count)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=name)
-        self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
+        self.fmu.instantiate(callbacks=self._cb, loggingOn=logging_on)
 
     def vr(self, names):
         return [self.vars[n].valueReference for n in names]
@@ -623,3 +645,27 @@ def test_loop_speed(open_fmu, capsys):
         print(f"\n  3-FMU loop: 10 s simulated in {best:.3f} s = {10 / best:.0f}x real time")
     # >= 30x on an idle machine; the bound here leaves room for a loaded one
     assert 10 / best > float(os.environ.get("HYDROSERVO_MIN_SPEEDUP", "10"))
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_many_instantiations_keep_the_script_module_alive(fmus, model):
+    """pythonfmu 0.7.0 steals a reference to the script module's globals at
+    every fmi2Instantiate (fmu_support.hold_globals); 25 instances in a row."""
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+    md = read_model_description(str(fmus[model]))
+    where = extract(str(fmus[model]))
+    counts = []
+    for i in range(25):
+        f = FMU2Slave(guid=md.guid, unzipDirectory=where, modelIdentifier=model,
+                      instanceName=f"n{i}")
+        f.instantiate()
+        counts.append(sys.getrefcount(sys.modules[model].__dict__))
+        f.setupExperiment(startTime=0.0)
+        f.enterInitializationMode()
+        f.exitInitializationMode()
+        f.doStep(0.0, TS)
+        f.terminate()
+        f.fmu = None
+        f.fmi2FreeInstance(f.component)
+    assert counts == sorted(counts), counts

@@ -34,6 +34,7 @@ from pythonfmu.variables import Integer, Real
 
 from . import __version__
 from .errors import BenchError, ParameterError
+from .parameters import PLANT_INDEX as PLANT_PARAMETERS_INDEX
 from .parameters import PLANT_PARAMETERS, plant_vector
 from .plant import check_plant_parameters
 from .rig import nominal_rig, validate_rig
@@ -57,6 +58,25 @@ _PLANT_NAMES = [{"A1": "A1 (from bore)", "A2": "A2 (from bore, rod)"}.get(p.name
 DEFAULT_STEP = 0.002
 
 PHASE_INSTANTIATED, PHASE_INIT, PHASE_STEP, PHASE_TERMINATED = range(4)
+
+
+_HELD_GLOBALS = []
+
+
+def hold_globals(namespace):
+    """Call as ``hold_globals(globals())`` at module level of every FMU script.
+
+    pythonfmu 0.7.0's C++ ``findClass`` re-executes the FMU script in its
+    module's globals at every fmi2Instantiate and then ``Py_DECREF``s that
+    dict, which ``PyModule_GetDict`` returned as a *borrowed* reference: each
+    instantiation steals one reference to the script module's ``__dict__``.
+    (A leak in the same function, of the MRO list, keeps each re-executed
+    class and hence its methods' references to the dict alive, which hides
+    the bug for scripts whose class defines methods; a script defining none
+    crashed at the second instantiation.)  The re-execution runs this call
+    too, so each instantiation adds the reference that it then steals.
+    """
+    _HELD_GLOBALS.append(namespace)
 
 
 def parameter_info(name):
@@ -402,3 +422,102 @@ class SlaveBase(Fmi2Slave):
 
     def restore_internal(self, d):
         pass
+
+
+class PlantSlave(SlaveBase):
+    """The plant FMU: :class:`hydroservo.plant.Plant` stepped by doStep.
+
+    The plant state is (Plant.y, Plant.mode); ``doStep(t, h)`` advances it by
+    h with u held (Plant with Ts = h; ``n_sub`` 0 = :func:`plant.substeps`).
+    Parameters are applied at exitInitializationMode.  Subclasses may add
+    plant-vector slots (:meth:`plant_slots`) and post-process the outputs
+    (:meth:`publish`).
+    """
+
+    def declare(self):
+        from .plant import Plant, equilibrium_pressures
+        nom = nominal_values()
+        P = plant_vector_from({}, "nominal rig")
+        pe1, pe2 = equilibrium_pressures(P)
+        x, v, p1, p2, F = Plant(P, Ts=DEFAULT_STEP).outputs()
+        self.vr_u = self.input("u", 0.0, "1", "valve command, normalised to [-1, 1] "
+                               "(saturated at +-u_max), held over the step")
+        self.vr_out = [
+            self.output("x", x, "m", "piston position (0 = cap-end stop)"),
+            self.output("v", v, "m/s", "piston velocity"),
+            self.output("p1", p1, "Pa", "pressure side 1 (cap end) at the transducer, gauge"),
+            self.output("p2", p2, "Pa", "pressure side 2 (rod end) at the transducer, gauge"),
+            self.output("F", F, "N", "fluid force F = p1*A1 - p2*A2, eq. (5)"),
+        ]
+        self.declare_outputs()
+        for key in PLANT_RIG_KEYS:
+            self.parameter(key, nom[key])
+        for key in ("dp_lam", "p_floor"):
+            self.parameter(key, P[PLANT_PARAMETERS_INDEX[key]])
+        self.parameter("n_sub", 0, integer=True,
+                       description="RK4 sub-steps per communication step (0 = automatic, "
+                                   "hydroservo.plant.substeps)")
+        self.parameter("x0", 0.5 * nom["stroke"], "m", "initial piston position, in [0, stroke]")
+        self.parameter("v0", 0.0, "m/s", "initial piston velocity")
+        for i, pe in ((1, pe1), (2, pe2)):
+            self.parameter(f"p{i}_0", pe, "Pa", f"initial pressure side {i} (default: the nominal "
+                                                f"rig's equilibrium, plant.equilibrium_pressures)")
+        self.declare_parameters(P)
+        self._plant = None
+        self._h = None
+
+    def declare_outputs(self):
+        """More outputs (subclasses)."""
+
+    def declare_parameters(self, P):
+        """More parameters (subclasses); P is the nominal plant vector."""
+
+    def plant_slots(self):
+        """Plant-vector slots set from parameters beyond the rig keys."""
+        return self.values(("dp_lam", "p_floor"))
+
+    def apply_parameters(self):
+        from .plant import Plant
+        src = self._source
+        P = plant_vector_from(self.values(PLANT_RIG_KEYS), src, **self.plant_slots())
+        n_sub = self.value("n_sub")
+        check_range(src, "n_sub", n_sub, 0, MAX_SUBSTEPS)
+        self._n_sub_param = n_sub
+        self._plant = Plant(P, Ts=DEFAULT_STEP, n_sub=n_sub or None,
+                            **self.values(("x0", "v0", "p1_0", "p2_0")))
+        self._h = DEFAULT_STEP
+        self.publish()
+
+    def _set_h(self, h):
+        from .plant import substeps
+        pl = self._plant
+        pl.Ts = h
+        pl.n_sub = self._n_sub_param or substeps(pl.P, h)
+        self._h = h
+
+    def publish(self):
+        """Set the outputs from the plant's state."""
+        v = self._v
+        vx, vv, vp1, vp2, vF = self.vr_out
+        x, vel, p1, p2, F = self._plant.outputs()
+        v[vx] = x
+        v[vv] = vel
+        v[vp1] = p1
+        v[vp2] = p2
+        v[vF] = F
+
+    def step(self, t, h):
+        if h != self._h:
+            check_positive(None, step_size=h)
+            self._set_h(h)
+        self._plant.step(self._v[self.vr_u])
+        self.publish()
+
+    def save_internal(self):
+        y, mode = self._plant.state
+        return {"y": y.tolist(), "mode": mode, "h": self._h}
+
+    def restore_internal(self, d):
+        self._plant.state = (d["y"], d["mode"])
+        self._set_h(d["h"])
+        self.publish()
