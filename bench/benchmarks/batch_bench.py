@@ -8,7 +8,9 @@ through :meth:`bench.batch.Batch.run` (hydroservo.closed_loop.simulate_batch,
 numba prange over the cases, n_sub = hydroservo.plant.substeps sub-steps per
 sample).  One warm-up call first (compilation or cache load excluded), then
 the median of ``repeats`` timed calls.  Figure: K * duration / median wall
-time.  The scalar loop (closed_loop.simulate, one core) is timed too, for the
+time.  The process CPU time is measured too: on a machine shared with
+other work, sim-s per CPU-s times the threads estimates the figure with
+the cores to itself.  The scalar loop (closed_loop.simulate, one core) is timed too, for the
 parallel efficiency.  Target: >= 1000 sim-s per wall-s on 2 cores.
 """
 import argparse
@@ -22,7 +24,7 @@ TARGET = 1000.0
 
 
 def measure(scenario_name="position_sine_4hz", batches=(64, 256), repeats=5, threads=None,
-            duration=None):
+            duration=None, n_sub=None):
     """{'rows': [...], ...}: throughput per batch size and of the scalar loop."""
     import numba
 
@@ -42,16 +44,23 @@ def measure(scenario_name="position_sine_4hz", batches=(64, 256), repeats=5, thr
     rows = []
     for K in batches:
         b = make_batch(sc, [{}] * K, rig, duration=duration)
+        if n_sub:
+            b.n_sub[:] = n_sub
         sim = K * (b.n_samples - 1) * b.Ts
-        walls = []
+        walls, cpus = [], []
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             b.run()
             walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
         med = statistics.median(walls)
+        cpu = statistics.median(cpus)
         rows.append(dict(batch=K, sim_s=sim, median_wall_s=med, min_wall_s=min(walls),
-                         sim_per_wall=sim / med, best_sim_per_wall=sim / min(walls)))
+                         sim_per_wall=sim / med, best_sim_per_wall=sim / min(walls),
+                         median_cpu_s=cpu, sim_per_cpu=sim / cpu))
     b = make_batch(sc, [{}], rig, duration=duration)
+    if n_sub:
+        b.n_sub[:] = n_sub
     walls = []
     for _ in range(max(3, repeats)):
         t0 = time.perf_counter()
@@ -79,18 +88,25 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=None, help="numba threads (default: all cores)")
     p.add_argument("--duration", type=float, default=None, help="override the scenario's duration, s")
+    p.add_argument("--n-sub", type=int, default=None,
+                   help="what-if: sub-steps per sample instead of hydroservo.plant.substeps")
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     a = p.parse_args(argv)
-    r = measure(a.scenario, a.batch, a.repeats, a.threads, a.duration)
+    r = measure(a.scenario, a.batch, a.repeats, a.threads, a.duration, a.n_sub)
     print(f"scenario {r['scenario']}: {r['samples']} samples at Ts = {r['Ts']:g} s, "
-          f"n_sub = {r['n_sub']} RK4 sub-steps per sample")
+          f"n_sub = {r['n_sub']} RK4 sub-steps per sample"
+          + (" (--n-sub what-if, not the default)" if a.n_sub else " (hydroservo.plant.substeps)"))
     print(f"numba: {r['threads']} threads, layer {r['threading_layer']}; {r['cpus']} cpus; "
           f"load average {r['load_average'][0]:.2f} (shared machine: other load lowers the figure)")
     print(f"warm-up (compile or cache load, excluded): {r['warmup_s']:.2f} s")
-    print(f"{'batch':>6} {'sim s':>8} {'median wall s':>14} {'sim-s/wall-s':>13} {'best':>8}")
+    print(f"{'batch':>6} {'sim s':>8} {'median wall s':>14} {'sim-s/wall-s':>13} {'best':>8} "
+          f"{'sim-s/cpu-s':>12} {'x threads':>10}")
     for row in r["rows"]:
         print(f"{row['batch']:>6} {row['sim_s']:>8.1f} {row['median_wall_s']:>14.4f} "
-              f"{row['sim_per_wall']:>13.0f} {row['best_sim_per_wall']:>8.0f}")
+              f"{row['sim_per_wall']:>13.0f} {row['best_sim_per_wall']:>8.0f} "
+              f"{row['sim_per_cpu']:>12.0f} {row['sim_per_cpu'] * r['threads']:>10.0f}")
+    print("(sim-s/cpu-s x threads: what the batch would give with the cores to itself; "
+          "on a loaded machine the wall-clock figure is lower)")
     print(f"scalar loop (1 core): {r['scalar_sim_per_wall']:.0f} sim-s/wall-s; "
           f"parallel efficiency at the largest batch: "
           f"{r['rows'][-1]['sim_per_wall'] / (r['scalar_sim_per_wall'] * r['threads']):.0%}")
