@@ -54,6 +54,13 @@ CONTRACT = {
                    + [f"move_{k}_{i}" for i in range(16) for k in ("t", "d", "T")]
                    + ["u_off", "u_amp", "u_f0", "u_f1", "u_T"]),
 }
+RIG_EFFECTS = ["spool_fn", "spool_zeta", "spool_rate", "line_f", "line_zeta", "line_frac",
+               "breakaway_pos", "breakaway_neg", "v_stribeck", "leak_C", "u_overlap",
+               "air_frac", "air_kappa", "p_atm", "supply_droop"]
+RIG_SENSORS = ["noise_x", "noise_p", "adc_bits", "position_range", "pressure_range", "delay",
+               "seed"]
+CONTRACT["HydraulicRig"] = (["u"], ["x", "v", "p1", "p2", "F", "x_true", "p1_true", "p2_true"],
+                            PLANT_PARAMS + RIG_EFFECTS + RIG_SENSORS)
 INTEGERS = {"n_sub", "law", "friction", "kind", "n_moves", "adc_bits", "delay", "seed"}
 
 
@@ -204,7 +211,7 @@ def test_model_description(fmus, model):
     assert all(u.dependencies == [] for u in md.outputs)  # no direct feedthrough
 
 
-@pytest.mark.parametrize("model", sorted(CONTRACT))
+@pytest.mark.parametrize("model", MODELS)
 def test_variables_are_the_contract(fmus, model):
     md = read_model_description(str(fmus[model]))
     by = {c: [v.name for v in md.modelVariables if v.causality == c]
@@ -669,3 +676,131 @@ def test_many_instantiations_keep_the_script_module_alive(fmus, model):
         f.fmu = None
         f.fmi2FreeInstance(f.component)
     assert counts == sorted(counts), counts
+
+
+# --- the rig emulator -----------------------------------------------------------------------------
+needs_rig = pytest.mark.skipif("HydraulicRig" not in MODELS, reason="no fmu_src/HydraulicRig.py")
+
+
+@needs_rig
+def test_rig_effect_parameters_from_core_table(fmus):
+    from hydroservo.parameters import EFFECTS_OFF, PLANT_PARAMETERS
+    table = {p.name: p for p in PLANT_PARAMETERS}
+    md = read_model_description(str(fmus["HydraulicRig"]))
+    var = {v.name: v for v in md.modelVariables}
+    assert not [n for n in var if n.startswith(("line_L", "line_R"))]  # derived, not parameters
+    for name in RIG_EFFECTS:
+        assert (var[name].unit, var[name].description) == (table[name].unit, table[name].description)
+        expected = EFFECTS_OFF.get(name, nominal_rig()["coulomb_pos"])
+        assert float(var[name].start) == expected, name
+
+
+@needs_rig
+def test_rig_with_effects_and_sensors_off_equals_plant_bit_for_bit(open_fmu):
+    rig = open_fmu("HydraulicRig").init()
+    plant = open_fmu("HydraulicPlant").init()
+    names = ["x", "v", "p1", "p2", "F"]
+    assert rig.get(*names) == plant.get(*names)
+    assert rig.get("x_true", "p1_true", "p2_true") == plant.get("x", "p1", "p2")
+    for k, u in enumerate(u_sequence(2000, seed=9)):
+        rig.set(u=u)
+        plant.set(u=u)
+        rig.fmu.doStep(k * TS, TS)
+        plant.fmu.doStep(k * TS, TS)
+        assert rig.get(*names) == plant.get(*names), k
+    assert rig.get("x_true", "p1_true", "p2_true") == plant.get("x", "p1", "p2")
+
+
+EFFECTS_ON = dict(spool_fn=120.0, spool_zeta=0.6, line_f=195.0, line_zeta=0.03, line_frac=0.8,
+                  breakaway_pos=800.0, breakaway_neg=600.0, v_stribeck=0.01, leak_C=1e-12,
+                  u_overlap=0.02, air_frac=0.01, supply_droop=0.05)
+
+
+@needs_rig
+def test_rig_effects_equal_core_plant(open_fmu):
+    from hydroservo.parameters import plant_vector
+    from hydroservo.plant import substeps
+    f = open_fmu("HydraulicRig").init(**EFFECTS_ON)
+    pv = nominal_rig().plant_values()
+    pv.update(EFFECTS_ON)
+    P = plant_vector(pv)
+    ref = Plant(P, Ts=TS)
+    assert ref.n_sub == substeps(ref.P, TS) > 20  # automatic: finer for the fast effects
+    for k, u in enumerate(u_sequence(400, seed=4)):
+        f.set(u=u)
+        f.fmu.doStep(k * TS, TS)
+        ref.step(u)
+        x, v, p1, p2, F = ref.outputs()
+        assert f.get("x", "v", "p1", "p2", "F", "x_true", "p1_true", "p2_true") == [
+            x, v, p1, p2, F, x, p1, p2], k
+
+
+@needs_rig
+def test_rig_sensors(open_fmu):
+    from hydroservo.closed_loop import quantise
+    from hydroservo.plant import fluid_force
+    bits, delay = 12, 3
+    f = open_fmu("HydraulicRig").init(adc_bits=bits, delay=delay, noise_x=1e-4, noise_p=5e3,
+                                      seed=7)
+    g = open_fmu("HydraulicRig", "same seed").init(adc_bits=bits, delay=delay, noise_x=1e-4,
+                                                   noise_p=5e3, seed=7)
+    h = open_fmu("HydraulicRig", "other seed").init(adc_bits=bits, delay=delay, noise_x=1e-4,
+                                                    noise_p=5e3, seed=8)
+    qx, qp = nominal_rig()["position_range"] / 2 ** bits, nominal_rig()["pressure_range"] / 2 ** bits
+    rows, true = [], []
+    for k, u in enumerate(u_sequence(600, seed=2)):
+        rows.append(f.get("x", "v", "p1", "p2", "F"))
+        true.append(f.get("x_true", "p1_true", "p2_true"))
+        assert g.get("x", "p1", "p2") == rows[-1][:1] + rows[-1][2:4]
+        for fmu in (f, g, h):
+            fmu.set(u=0.5 * u)
+            fmu.fmu.doStep(k * TS, TS)
+    rows, true = np.array(rows), np.array(true)
+    # quantised to the converter steps
+    for col, q in ((0, qx), (2, qp), (3, qp)):
+        assert np.all([quantise(v, q) == v for v in rows[:, col]])
+    # delayed by whole samples: measurement k is sample k - 3 (the first held)
+    err_x = rows[delay:, 0] - true[:-delay, 0]
+    err_p = rows[delay:, 2:4] - true[:-delay, 1:3]
+    assert np.abs(err_x).max() < 6 * 1e-4 + qx and 0.5e-4 < err_x.std() < 2e-4
+    assert np.abs(err_p).max() < 6 * 5e3 + qp and 2.5e3 < err_p.std() < 1e4
+    assert np.all(rows[:delay, 0] == rows[0, 0])
+    # F from the measured pressures
+    P = nominal_rig().plant_vector()
+    assert all(r[4] == fluid_force(np.array(r[:4]), P) for r in rows)
+    assert h.get("x", "p1", "p2") != f.get("x", "p1", "p2")  # another seed, another noise
+
+
+@needs_rig
+def test_rig_state_roundtrip_with_effects_noise_and_delay(open_fmu):
+    params = dict(EFFECTS_ON, adc_bits=16, delay=2, noise_x=1e-5, noise_p=3e3, seed=3)
+    f = open_fmu("HydraulicRig", "a").init(**params)
+    drive(f, "HydraulicRig", 0, 50)
+    state = f.fmu.getFMUstate()
+    first = drive(f, "HydraulicRig", 50, 60)
+    f.fmu.setFMUstate(state)
+    assert drive(f, "HydraulicRig", 50, 60) == first
+    blob = f.fmu.serializeFMUstate(state)
+    g = open_fmu("HydraulicRig", "b").init()   # default parameters: restored from the state
+    g.fmu.setFMUstate(g.fmu.deSerializeFMUstate(blob))
+    assert drive(g, "HydraulicRig", 50, 60) == first
+
+
+@needs_rig
+@pytest.mark.parametrize("name, value, fragment", [
+    ("spool_zeta", 0.01, "spool_zeta = 0.01"),
+    ("line_f", -5.0, "line_f = -5.0"),
+    ("leak_C", 1.0, "leak_C = 1.0"),
+    ("noise_x", -1e-3, "noise_x = -0.001"),
+    ("pressure_range", 0.0, "pressure_range = 0.0"),
+    ("adc_bits", -2, "adc_bits = -2"),
+    ("delay", -1, "delay = -1"),
+])
+def test_rig_bad_parameter_is_error(open_fmu, name, value, fragment):
+    f = open_fmu("HydraulicRig", "bad")
+    f.fmu.setupExperiment(startTime=0.0)
+    f.fmu.enterInitializationMode()
+    f.set(**{name: value})
+    with pytest.raises(FMICallException) as exc:
+        f.fmu.exitInitializationMode()
+    assert exc.value.status == 3 and fragment in f.errors()[0], f.log

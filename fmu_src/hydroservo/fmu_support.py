@@ -434,6 +434,14 @@ class PlantSlave(SlaveBase):
     (:meth:`publish`).
     """
 
+    output_descriptions = {
+        "x": "piston position (0 = cap-end stop)",
+        "v": "piston velocity",
+        "p1": "pressure side 1 (cap end) at the transducer, gauge",
+        "p2": "pressure side 2 (rod end) at the transducer, gauge",
+        "F": "fluid force F = p1*A1 - p2*A2, eq. (5)",
+    }
+
     def declare(self):
         from .plant import Plant, equilibrium_pressures
         nom = nominal_values()
@@ -442,13 +450,10 @@ class PlantSlave(SlaveBase):
         x, v, p1, p2, F = Plant(P, Ts=DEFAULT_STEP).outputs()
         self.vr_u = self.input("u", 0.0, "1", "valve command, normalised to [-1, 1] "
                                "(saturated at +-u_max), held over the step")
-        self.vr_out = [
-            self.output("x", x, "m", "piston position (0 = cap-end stop)"),
-            self.output("v", v, "m/s", "piston velocity"),
-            self.output("p1", p1, "Pa", "pressure side 1 (cap end) at the transducer, gauge"),
-            self.output("p2", p2, "Pa", "pressure side 2 (rod end) at the transducer, gauge"),
-            self.output("F", F, "N", "fluid force F = p1*A1 - p2*A2, eq. (5)"),
-        ]
+        d = self.output_descriptions
+        self.vr_out = [self.output(name, val, unit, d[name]) for name, val, unit in
+                       (("x", x, "m"), ("v", v, "m/s"), ("p1", p1, "Pa"), ("p2", p2, "Pa"),
+                        ("F", F, "N"))]
         self.declare_outputs()
         for key in PLANT_RIG_KEYS:
             self.parameter(key, nom[key])
