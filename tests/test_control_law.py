@@ -199,10 +199,6 @@ def test_force_error_decays_at_kF(rig, F_ref):
     assert abs(err[-1]) < 0.01 * abs(err[0])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the observer's model acceleration (F - g_hat(v_hat))/m ignores sticking: a stuck "
-    "piston gets v_hat ~ 1.5 mm/s, whose v*beta*(A1^2/V1 + A2^2/V2) term in eq. (10) "
-    "(~8 kN/s) stops the decay: measured rate -3 1/s over 0.1 s instead of 52.7"))
 def test_force_error_decays_at_kF_with_observer(rig):
     """The same experiment through the whole controller (closed_loop.simulate,
     velocity from the controller's observer)."""

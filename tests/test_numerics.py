@@ -49,20 +49,13 @@ SCENARIOS = {
 #: that drives the hunting (see test_control_law.py).
 HUNTING = ("sticking piston: chaotic stick-slip hunting of the position law at rest "
            "amplifies differences through the feedback (measured at n_sub=20 vs 40: ")
-KNOWN_FAILURES = {
-    "steps 5 cm T=0.15 s": HUNTING + "62 um, 349 kPa)",
-    "steps 5 cm T=0.11 s": HUNTING + "48 um, 179 kPa)",
-    "long path": HUNTING + "84 um, 378 kPa)",
-}
+KNOWN_FAILURES = {}
 
 #: Open-loop replays that fail: the cavitation floor is not a located event
 #: (the clamp switches dp/dt inside an RK4 step), so runs that cavitate
 #: converge at about 2nd order only, and open loop nothing corrects the x
 #: drift this leaves (in closed loop the same scenario passes: 0.036 um).
-KNOWN_REPLAY_FAILURES = {
-    "sine 11.5 Hz": ("cavitation floor not located: ~2nd order; open-loop x drift "
-                     "0.41 um at n_sub=20 vs 40 (p 0.017 kPa)"),
-}
+KNOWN_REPLAY_FAILURES = {}
 
 _COLS = [closed_loop.COLUMNS.index(c) for c in ("x_true", "p1_true", "p2_true")]
 _U = closed_loop.COLUMNS.index("u")
@@ -125,7 +118,7 @@ def test_closed_loop_convergence(name):
     assert dx < DX_MAX and dp < DP_MAX, f"{name}: |dx| = {dx * 1e6:.3g} um, |dp| = {dp / 1e3:.3g} kPa"
 
 
-@pytest.mark.parametrize("name", sorted(KNOWN_FAILURES))
+@pytest.mark.parametrize("name", ["steps 5 cm T=0.15 s", "steps 5 cm T=0.11 s", "long path"])
 def test_closed_loop_convergence_without_hunting(name):
     """The failing scenarios converge in closed loop once the hunting is gone
     (no friction estimate, so no stick-slip limit cycle at rest)."""

@@ -276,7 +276,8 @@ def test_cavitation_floor(P, Ts, p_eq, p_floor):
     states, _ = record_plant(plant, np.full(100, -1.0))
     assert np.isfinite(states).all()
     assert states[:, 2:4].min() >= p_floor
-    assert (states[:, 2] == p_floor).sum() >= 3
+    # held at the floor (approached smoothly, within FLOOR_WIDTH/100)
+    assert (states[:, 2] < p_floor + 200.0).sum() >= 3
     assert pressure_rate(p_floor, 1e-3, -1e-4, 0.0, P) == 0.0
     assert pressure_rate(p_floor, 1e-3, 1e-4, 0.0, P) > 0.0
 

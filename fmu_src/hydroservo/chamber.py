@@ -7,6 +7,8 @@ low pressure: a gas fraction alpha at atmospheric pressure compressed
 polytropically, x_a(p) = alpha*(p_atm/(p + p_atm))**(1/kappa), and
 1/beta_e = (1 - x_a)/beta + x_a/(kappa*(p + p_atm)).
 """
+import math
+
 from .jit import kernel
 from .parameters import (A1, A2, AIR_FRAC, AIR_KAPPA, BETA, LINE_F, LINE_FRAC,
                          P_ATM, P_FLOOR, STROKE, V10, V20)
@@ -42,14 +44,25 @@ def bulk_modulus(p, P):
     return 1.0 / ((1.0 - xa) / P[BETA] + xa / (kappa * pabs))
 
 
+#: width of the cavitation transition above p_floor, Pa
+FLOOR_WIDTH = 2.0e4
+
+
 @kernel
 def pressure_rate(p, volume, q_in, volume_rate, P):
     """dp/dt of one chamber, eq. (3)/(4), with the cavitation floor.
 
-    At or below ``p_floor`` the pressure does not fall further (vapour
-    and released air hold it there).
+    A falling pressure slows as it nears ``p_floor`` (factor
+    1 - exp(-(p - p_floor)/FLOOR_WIDTH)) and stops there: vapour and
+    released air hold it.  The rate stays continuous, so the fixed-step
+    integrator keeps its order through cavitation.
     """
     dp = bulk_modulus(p, P) / volume * (q_in - volume_rate)
-    if p <= P[P_FLOOR] and dp < 0.0:
-        return 0.0
+    if dp < 0.0:
+        # falling pressure: vapour and released air hold it above the floor;
+        # the rate fades smoothly over FLOOR_WIDTH (no kink for the integrator)
+        above = p - P[P_FLOOR]
+        if above <= 0.0:
+            return 0.0
+        dp *= -math.expm1(-above / FLOOR_WIDTH)
     return dp

@@ -8,7 +8,12 @@ vector ``Pc`` (slots below), separate from the plant's.
 Velocity and acceleration are estimated inside, from position and pressures
 (:func:`observe`): a critically damped alpha-beta observer on the measured
 position whose prediction uses the model acceleration a = (F - g_hat(v))/m
-of eq. (17) (the linear laws, which have no model, predict with a = 0).  Its
+of eq. (17) (the linear laws, which have no model, predict with a = 0).
+With a friction estimate, a piston that is nearly at rest (|v_hat| < v_eps)
+with the fluid force inside the Coulomb band is taken as stuck, a = 0;
+otherwise the observer invents a creeping velocity that, through the
+v*beta*(A1^2/V1 + A2^2/V2) term of eq. (10), makes the loop hunt in
+stick-slip around rest.  Its
 bandwidth ``obs_f`` sets both poles at exp(-2*pi*obs_f*Ts).  The
 acceleration fed to dF_d/dt is the model acceleration of the same sample, so
 no measured signal is differentiated.
@@ -157,6 +162,9 @@ def control(x, p1, p2, ref, Pc, cs):
     v = observe(x, cs[S_AHAT], Pc, cs)
     g, dg = friction_estimate(v, Pc)
     a = (F - g) / Pc[C_MASS]
+    if (int(Pc[FRICTION]) != G_NONE and abs(v) < Pc[V_EPS]
+            and -Pc[C_FC_NEG] <= F <= Pc[C_FC_POS]):
+        a = 0.0  # sticking: the fluid force is inside the friction band
     cs[S_AHAT] = a
     if law == FORCE:
         return force_law(x, v, F, ref[4], ref[5], p1, p2, Pc, cs)
