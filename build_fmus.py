@@ -1,7 +1,13 @@
 #!/usr/bin/env python3
 """Build the bench's FMI 2.0 co-simulation FMUs into build/fmus/.
 
-    python build_fmus.py [--out DIR] [MODEL ...]
+    python build_fmus.py [--out DIR] [--if-stale] [MODEL ...]
+
+``--if-stale`` rebuilds only FMUs whose recorded source digest
+(``resources/BUILD_DIGEST.txt``: the script, the hydroservo package and this
+file) differs from the sources; ``is_fresh(model)`` is the same check for
+other code.  (A process that already ran an FMU keeps running the code it
+loaded first, whatever is rebuilt: pythonfmu finds classes by module name.)
 
 Steps, per FMU (``fmu_src/<Model>.py``, a pythonfmu Fmi2Slave whose module
 name is the model name):
@@ -398,6 +404,20 @@ def source_digest(model):
     return h.hexdigest()
 
 
+def built_digest(fmu):
+    """The source digest recorded in a built FMU, or None."""
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            return z.read("resources/BUILD_DIGEST.txt").decode().strip()
+    except (OSError, KeyError, zipfile.BadZipFile):
+        return None
+
+
+def is_fresh(model, out=DEFAULT_OUT):
+    """True if out/<model>.fmu was built from the current sources (and this script)."""
+    return built_digest(Path(out) / f"{model}.fmu") == source_digest(model)
+
+
 def build(models, out, quiet=False):
     """Build, post-process and validate the FMUs; returns {model: problems}."""
     from fmpy.validation import validate_fmu
@@ -440,12 +460,21 @@ def main(argv=None):
     ap.add_argument("models", nargs="*", help=f"models to build (default: {' '.join(MODELS)}"
                                                f" and, if present, {' '.join(OPTIONAL_MODELS)})")
     ap.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default build/fmus)")
+    ap.add_argument("--if-stale", action="store_true",
+                    help="build only FMUs whose recorded source digest differs from the sources")
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)
     models = args.models or list(MODELS) + [m for m in OPTIONAL_MODELS if (SRC / f"{m}.py").exists()]
     for m in models:
         if not (SRC / f"{m}.py").exists():
             ap.error(f"no FMU script fmu_src/{m}.py")
+    if args.if_stale:
+        fresh = [m for m in models if is_fresh(m, args.out)]
+        models = [m for m in models if m not in fresh]
+        if fresh and not args.quiet:
+            print(f"up to date: {', '.join(fresh)}")
+        if not models:
+            return 0
     results = build(models, args.out, args.quiet)
     bad = {m: p for m, p in results.items() if p}
     if bad:

@@ -10,6 +10,7 @@ import ctypes
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -167,6 +168,7 @@ def open_fmu(fmus):
             f.fmu.freeInstance()
         except Exception:
             pass
+        shutil.rmtree(f.dir, ignore_errors=True)
 
 
 def u_sequence(n, seed=1):
@@ -675,6 +677,7 @@ def test_many_instantiations_keep_the_script_module_alive(fmus, model):
         f.terminate()
         f.fmu = None
         f.fmi2FreeInstance(f.component)
+    shutil.rmtree(where, ignore_errors=True)
     assert counts == sorted(counts), counts
 
 
