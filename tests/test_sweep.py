@@ -70,7 +70,10 @@ def test_local_cluster_gives_the_same_table(spec_file, in_process, tmp_path):
     _, rows = in_process
     res = sw.run_sweep(spec_file, tmp_path, workers=2, progress=False, report=False)
     assert res.n_run == N_CASES
-    assert by_id(sw.read_results(tmp_path / "results.csv")) == by_id(rows)
+    got, want = by_id(sw.read_results(tmp_path / "results.csv")), by_id(rows)
+    assert got.keys() == want.keys()
+    diff = {cid: (got[cid], want[cid]) for cid in want if got[cid] != want[cid]}
+    assert not diff, f"{len(diff)} rows differ, e.g. {next(iter(diff.items()))}"
 
 
 def test_injected_failure_is_isolated(spec_file, in_process, tmp_path):
