@@ -44,7 +44,6 @@ import tempfile
 import time
 import zipfile
 from pathlib import Path
-from xml.dom import minidom
 from xml.etree import ElementTree as ET
 
 ROOT = Path(__file__).resolve().parent
@@ -140,8 +139,9 @@ def rewrite_model_description(xml_bytes):
         for idx in sorted(calc):
             ET.SubElement(node, "Unknown", index=str(idx))
         notes.append(f"InitialUnknowns {sorted(calc)}")
-    text = minidom.parseString(ET.tostring(root, "utf-8")).toprettyxml(indent="  ", encoding="UTF-8")
-    return text, notes
+    ET.indent(root, space="  ")
+    text = b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
+    return text + b"\n", notes
 
 
 # --- status shim ------------------------------------------------------------------

@@ -807,3 +807,17 @@ def test_rig_bad_parameter_is_error(open_fmu, name, value, fragment):
     with pytest.raises(FMICallException) as exc:
         f.fmu.exitInitializationMode()
     assert exc.value.status == 3 and fragment in f.errors()[0], f.log
+
+
+def test_reset_gives_a_fresh_instance(open_fmu):
+    f = open_fmu("HydraulicPlant").init(x0=0.3)
+    drive(f, "HydraulicPlant", 0, 30)
+    f.fmu.reset()
+    f.init()
+    assert f.get("x", "v") == [nominal_rig()["stroke"] / 2, 0.0]
+    ref = Plant(nominal_rig().plant_vector(), Ts=TS)
+    for k in range(20):
+        f.set(u=0.1)
+        f.fmu.doStep(k * TS, TS)
+        ref.step(0.1)
+    assert f.get("x", "v", "p1", "p2", "F") == list(ref.outputs())
