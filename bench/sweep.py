@@ -614,14 +614,41 @@ def _float(s):
         return math.nan
 
 
+def correlation_ratio(x, y, bins=None):
+    """eta^2 = Var(E[y | x]) / Var(y), with x cut into equal-count bins.
+
+    The share of the variance of y explained by x alone (first-order
+    sensitivity index); ``bins`` defaults to n/5 between 2 and 10 (the
+    distinct values of x for a grid).
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if x.size < 4 or not np.var(y) > 0:
+        return math.nan
+    distinct = np.unique(x)
+    if distinct.size <= 10:
+        labels = np.searchsorted(distinct, x)
+    else:
+        nb = bins or int(min(10, max(2, x.size // 5)))
+        edges = np.quantile(x, np.linspace(0.0, 1.0, nb + 1)[1:-1])
+        labels = np.searchsorted(edges, x, side="right")
+    mean = y.mean()
+    between = sum(np.sum(labels == g) * (y[labels == g].mean() - mean) ** 2
+                  for g in np.unique(labels))
+    return float(between / (y.size * np.var(y)))
+
+
 def sensitivity(spec, rows):
     """{(scenario, metric): {target: dict(score, low, high, base)}} from result rows.
 
     One-at-a-time designs: ``low``/``high`` are the metric changes in % of
     the nominal point at the most negative / most positive level, ``score``
     is the larger of the two magnitudes.  Grid and Monte Carlo: ``score`` is
-    the magnitude of the standardised regression coefficient of the metric
-    on the parameters (over the successful cases), low/high are NaN.
+    the first-order sensitivity index estimated as the correlation ratio
+    (:func:`correlation_ratio`, also right for the V-shaped effect of an
+    error on an error metric), ``src`` the standardised regression
+    coefficient (signed, linear part only), over the successful cases;
+    low/high are NaN.
     """
     ok = [r for r in rows if r["status"] == "ok"]
     out = {}
@@ -658,8 +685,9 @@ def sensitivity(spec, rows):
                     Z = np.column_stack([np.ones(len(yg)), (Xg - Xg.mean(axis=0)) / sx])
                     c, *_ = np.linalg.lstsq(Z, (yg - yg.mean()) / yg.std(), rcond=None)
                     coef = c[1:]
-                for p, c in zip(spec.parameters, coef):
-                    res[p.target] = dict(score=float(abs(c)), low=math.nan, high=math.nan,
+                for j, (p, c) in enumerate(zip(spec.parameters, coef)):
+                    eta2 = correlation_ratio(X[good, j], y[good]) if len(srows) else math.nan
+                    res[p.target] = dict(score=eta2, low=math.nan, high=math.nan,
                                          base=math.nan, src=float(c))
             out[(sname, m)] = res
     return out
@@ -767,7 +795,7 @@ def paper_comparison(spec, sens, metric=None):
     slow = min(speeds, key=speeds.get)
     lines = [f"Paper (section IV): \"{PAPER_SENTENCE}\"", "",
              f"Measured on `{metric}` (score: largest |change| in % of nominal for the "
-             f"-/+ levels{'' if spec.design == 'oat' else '; here |standardised regression coefficient|'}):", ""]
+             f"-/+ levels{'' if spec.design == 'oat' else '; here the correlation ratio eta^2'}):", ""]
     for s in sorted(speeds, key=speeds.get):
         res = sens[(s, metric)]
         rank = sorted((t for t in res if not math.isnan(res[t]["score"])), key=lambda t: -res[t]["score"])
@@ -859,10 +887,17 @@ def write_report(out, spec, rows=None, numerics=True):
                          f"| {res[t]['low_abs']:+.3g} | {res[t]['high_abs']:+.3g} | {resolved} |")
         else:
             L.append(f"### {sname} / {m}")
-            L += ["", "| parameter | standardised regression coefficient |", "|---|---|"]
+            L += ["", "| parameter | first-order index eta^2 | standardised regression coefficient |",
+                  "|---|---|---|"]
             for t in rank:
-                L.append(f"| {t} | {res[t].get('src', math.nan):+.3f} |")
+                L.append(f"| {t} | {res[t]['score']:.3f} | {res[t].get('src', math.nan):+.3f} |")
         L.append("")
+    if spec.design != "oat":
+        n = max(1, len(spec.points()))
+        nb = (max(len(_grid_values(p, spec.source)) for p in spec.parameters)
+              if spec.design == "grid" else int(min(10, max(2, n // 5))))
+        L += [f"eta^2 of a parameter without any effect is about (bins - 1)/n = "
+              f"{(nb - 1) / n:.2f} here ({nb} bins, {n} points): smaller values are noise.", ""]
     if floor:
         L += ["Numerical floor: change of the nominal metric when the RK4 sub-steps per "
               "sample are doubled (stick-slip can make the closed loop chaotic, see "

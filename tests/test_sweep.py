@@ -211,3 +211,14 @@ def test_resume_refuses_another_specs_results(spec_file, tmp_path):
     other.write_text(SPEC.replace("levels = [-0.2, 0.2]", "levels = [-0.1, 0.1]"))
     with pytest.raises(sw.SweepError, match="another spec"):
         sw.run_sweep(other, tmp_path, in_process=True, progress=False, resume=True)
+
+
+def test_correlation_ratio():
+    import numpy as np
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, 400)
+    z = rng.uniform(-1, 1, 400)
+    y = x ** 2                       # V-shaped: no linear correlation, all explained by x
+    assert sw.correlation_ratio(x, y) > 0.9
+    assert sw.correlation_ratio(z, y) < 0.05
+    assert sw.correlation_ratio(np.repeat([0.0, 1.0], 5), np.repeat([1.0, 3.0], 5)) == 1.0
