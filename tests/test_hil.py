@@ -141,6 +141,10 @@ def test_fault_injector_is_seeded_and_counts():
     assert c["datagrams"] == 5000
     assert 150 < c["dropped"] < 350 and c["duplicated"] > 80 and c["reordered"] > 80
     assert len(a.dropped_seqs) == c["dropped"]
+    e = a.expected()
+    assert e["malformed"] == c["garbage"] and e["duplicates"] == c["duplicated"]
+    assert e["lost"] in (c["dropped"], c["dropped"] - 1)
+    assert 0 < e["reordered"] <= c["reordered"]
 
 
 def test_input_channel_counts():
@@ -322,34 +326,44 @@ def _run(slave, out=None, **kw):
 
 @NEEDS_FMUS
 def test_loopback_run_matches_the_offline_cosimulation(slave, tmp_path):
+    """5 s in real time, nothing lost: the offline co-simulation's numbers.
+
+    A sample that misses its window on a loaded machine is a one-sample
+    delay (the run is then no longer "nothing lost"): up to three tries for
+    a run without one; if none, the machine did not give real time and the
+    equivalence is not checked (skip, with the figures)."""
     from bench.master import run_fmus
     from bench.scenarios import get_scenario
     from bench.tube import compare_traces
-    n_before = len(slave.reports(0))
-    rec, rep, _ = _run(slave, out=tmp_path, duration=5.0)
-    plant = slave.reports(n_before + 1)[-1]
-    assert rep["ended"] is None and plant["ended"] == "deregistered"
-    assert len(rec) == 2501 and plant["steps"] >= 2501
-    for c in (rep["sensors"], plant["commands"]):
-        assert c["lost"] == 0 and c["malformed"] == 0 and c["duplicates"] == 0
-        assert c["reordered"] == 0
-    assert plant["watchdog"]["trips"] == 0
-    for name in ("trace.csv", "trace.json", "timing.txt", "timing.json", "lateness.png",
-                 "slave_description.xml"):
-        assert (tmp_path / name).is_file(), name
-    held = rep["sensors"]["held"] + plant["commands"]["held"]
-    share = held / (2 * len(rec))
-    if share > 0.01:
-        pytest.skip(f"the loop did not keep real time on this machine ({100 * share:.1f} % of "
-                    f"the samples late; load {os.getloadavg()}): no equivalence to check")
     off = run_fmus(get_scenario(SCENARIO), duration=5.0)
     ref = {c: off[c] for c in ("time", "x", "p1", "p2", "u")}
+    tries = []
+    for attempt in range(3):
+        n_before = len(slave.reports(0))
+        out = tmp_path / f"run{attempt}"
+        rec, rep, _ = _run(slave, out=out, duration=5.0)
+        plant = slave.reports(n_before + 1)[-1]
+        assert rep["ended"] is None and plant["ended"] == "deregistered"
+        assert len(rec) == 2501 and plant["steps"] >= 2501
+        for c in (rep["sensors"], plant["commands"]):
+            assert c["lost"] == 0 and c["malformed"] == 0 and c["duplicates"] == 0
+            assert c["reordered"] == 0
+        assert plant["watchdog"]["trips"] == 0
+        for name in ("trace.csv", "trace.json", "timing.txt", "timing.json", "lateness.png",
+                     "slave_description.xml"):
+            assert (out / name).is_file(), name
+        held = rep["sensors"]["held"] + plant["commands"]["held"]
+        tries.append(held)
+        if held == 0:
+            break
+    else:
+        pytest.skip(f"no run kept real time on this machine (samples late per try: {tries}; "
+                    f"load {os.getloadavg()}): no equivalence to check")
     cand = {c: rec[c] for c in ("time", "x", "p1", "p2", "u")}
-    results = compare_traces(ref, cand, ["x", "p1", "p2"])
+    results = compare_traces(ref, cand, ["x", "p1", "p2", "u"])
     assert all(r.passed for r in results), [(r.variable, r.max_excursion) for r in results]
-    if held == 0:  # no sample late on either side: the same numbers as offline
-        for c in ("x", "p1", "p2", "u"):
-            np.testing.assert_allclose(cand[c], ref[c], rtol=0, atol=1e-9 * max(1, np.ptp(ref[c])))
+    for c in ("x", "p1", "p2", "u"):  # same FMUs, same order: the same numbers
+        np.testing.assert_allclose(cand[c], ref[c], rtol=0, atol=1e-9 * max(1, np.ptp(ref[c])))
 
 
 @NEEDS_FMUS
@@ -360,12 +374,36 @@ def test_faults_are_counted_and_survived(slave):
     plant = slave.reports(n_before + 1)[-1]
     assert rep["ended"] is None and plant["ended"] == "deregistered" and len(rec) == 1501
     got = plant["commands"]
-    want = inj.expected(got["highest_seq"])
+    want = inj.expected()  # the plant reads every datagram up to the master's STC_stop
     assert inj.counts["dropped"] > 40 and inj.counts["garbage"] > 20
     assert {k: got[k] for k in want} == want
     # every sample the plant stepped without its own command is accounted for
     assert got["held"] >= got["lost"]
     assert plant["watchdog"]["trips"] == 0
+
+
+@NEEDS_FMUS
+def test_faults_on_the_plant_outputs_are_counted_by_the_controller(tmp_path):
+    opts = dict(drop=0.05, duplicate=0.02, reorder=0.02, garbage=0.03, seed=5)
+    s = Slave(tmp_path, "--drop", "0.05", "--duplicate", "0.02", "--reorder", "0.02",
+              "--garbage", "0.03", "--fault-seed", "5")
+    try:
+        rec, rep, _ = _run(s, duration=2.0)
+        plant = s.reports(1)[-1]
+    finally:
+        s.close()
+    assert rep["ended"] is None and len(rec) == 1001
+    sent = plant["faults"]["datagrams"]
+    # the same seeded decisions, replayed: what the controller must have counted
+    inj = dcp.FaultInjector(**opts)
+    for k in range(sent):
+        inj.process(b"", k)
+    inj.flush()
+    assert inj.counts == plant["faults"]
+    got = rep["sensors"]
+    want = inj.expected(last_read=got["highest_seq"])  # the controller stops reading there
+    assert {k: got[k] for k in want} == want
+    assert got["held"] >= got["lost"] > 20
 
 
 @NEEDS_FMUS

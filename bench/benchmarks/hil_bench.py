@@ -15,7 +15,8 @@ before, during (as each side saw it) and after: on a shared machine the
 figures are what the machine gave at that time.
 
 ``--rt-priority N`` runs both sides under SCHED_FIFO (needs root or
-CAP_SYS_NICE); the default is normal scheduling.
+CAP_SYS_NICE), ``--pin`` pins the plant to CPU 0 and the controller to
+CPU 1; the default is normal scheduling, unpinned.
 """
 import argparse
 import json
@@ -42,7 +43,8 @@ def _env():
         [str(ROOT), str(ROOT / "fmu_src"), os.environ.get("PYTHONPATH", "")]))
 
 
-def measure(duration=60.0, scenario="position_sine_2hz", rt_priority=0, out=None, fmu_dir=None):
+def measure(duration=60.0, scenario="position_sine_2hz", rt_priority=0, out=None, fmu_dir=None,
+            pin=False):
     """Run the loop; returns {'plant': summary, 'controller': summary, ...}."""
     out = Path(out or tempfile.mkdtemp(prefix="hil_bench_"))
     out.mkdir(parents=True, exist_ok=True)
@@ -51,7 +53,8 @@ def measure(duration=60.0, scenario="position_sine_2hz", rt_priority=0, out=None
     load_before = _load()
     plant = subprocess.Popen([sys.executable, "-m", "bench", "hil", "plant", "--bind",
                               "127.0.0.1:0", "--report", str(report), "--idle", "120",
-                              "--timeout", "5", *common], cwd=ROOT, env=_env(),
+                              "--timeout", "5", *common,
+                              *(["--cpu", "0"] if pin else [])], cwd=ROOT, env=_env(),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines, addr, ready = [], [], threading.Event()
 
@@ -72,7 +75,8 @@ def measure(duration=60.0, scenario="position_sine_2hz", rt_priority=0, out=None
     try:
         ctl = subprocess.run([sys.executable, "-m", "bench", "hil", "controller", "--plant",
                               addr[0], "--scenario", scenario, "--duration", str(duration),
-                              "--out", str(out), *common], cwd=ROOT, env=_env(),
+                              "--out", str(out), *common,
+                              *(["--cpu", "1"] if pin else [])], cwd=ROOT, env=_env(),
                              capture_output=True, text=True, timeout=duration + 180)
         plant.wait(60)
     finally:
@@ -85,7 +89,8 @@ def measure(duration=60.0, scenario="position_sine_2hz", rt_priority=0, out=None
     prep = json.loads(report.read_text())[-1]
     crep = json.loads((out / "timing.json").read_text())
     res = {"duration_s": duration, "scenario": scenario,
-           "scheduling": f"SCHED_FIFO {rt_priority}" if rt_priority else "normal (SCHED_OTHER)",
+           "scheduling": (f"SCHED_FIFO {rt_priority}" if rt_priority else "normal (SCHED_OTHER)")
+           + (", plant on CPU 0, controller on CPU 1" if pin else ""),
            "loadavg_before": load_before, "loadavg_after": _load(),
            "cpus": os.cpu_count(), "out": str(out),
            "plant": prep["timing"], "controller": crep["timing"],
@@ -127,11 +132,14 @@ def main(argv=None):
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--scenario", default="position_sine_2hz")
     p.add_argument("--rt-priority", type=int, default=0)
+    p.add_argument("--pin", action="store_true",
+                   help="pin the plant to CPU 0 and the controller to CPU 1")
     p.add_argument("--fmu-dir", default=None)
     p.add_argument("--out", default=None, help="directory for the run's outputs")
     p.add_argument("--json", default=None, help="write the figures as JSON here")
     args = p.parse_args(argv)
-    res = measure(args.duration, args.scenario, args.rt_priority, args.out, args.fmu_dir)
+    res = measure(args.duration, args.scenario, args.rt_priority, args.out, args.fmu_dir,
+                  args.pin)
     print(format_result(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2, default=str) + "\n")

@@ -28,7 +28,7 @@ def add_arguments(p):
                    help="seconds of silence after which the peer is taken as gone (default 2)")
     p.add_argument("--window", type=float, default=None,
                    help="fraction of Ts to wait for the peer's sample before holding the last "
-                        "one (plant default 0.6, controller 0.25)")
+                        "one (plant default 0.8, controller 0.5)")
     p.add_argument("--fmu-dir", default=None, help="directory of the FMUs (default build/fmus)")
     p.add_argument("--backend", choices=["fmu", "core"], default="fmu",
                    help="fmu (the bench); core = the in-process physics core behind the same "
@@ -36,6 +36,8 @@ def add_arguments(p):
     p.add_argument("--rt-priority", type=int, default=0,
                    help="opt-in: run under SCHED_FIFO at this priority (1..99, needs root or "
                         "CAP_SYS_NICE); default 0 = normal scheduling")
+    p.add_argument("--cpu", type=int, default=None,
+                   help="opt-in: pin this process to that CPU (os.sched_setaffinity)")
     g = p.add_argument_group("plant/rig")
     g.add_argument("--watchdog", type=float, default=0.05,
                    help="seconds without a fresh command before the fail-safe u = 0 (default 0.05)")
@@ -91,9 +93,17 @@ def _scheduling(args):
     from hydroservo.errors import BenchError
     from bench.hil.realtime import set_realtime_priority
     try:
-        return set_realtime_priority(args.rt_priority)
+        text = set_realtime_priority(args.rt_priority)
     except PermissionError as exc:
         raise BenchError(f"hil: {exc}") from None
+    if args.cpu is not None:
+        import os
+        try:
+            os.sched_setaffinity(0, {args.cpu})
+        except (AttributeError, OSError, ValueError) as exc:
+            raise BenchError(f"hil: cannot pin to CPU {args.cpu} ({exc})") from None
+        text += f", pinned to CPU {args.cpu}"
+    return text
 
 
 def run(args):

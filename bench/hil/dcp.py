@@ -579,7 +579,7 @@ class FaultInjector:
         self.counts = {"datagrams": 0, "dropped": 0, "duplicated": 0, "reordered": 0,
                        "garbage": 0}
         self.dropped_seqs = []
-        self.delivered_seqs = []
+        self.events = []        # sequence ids in the order sent (None: a garbage datagram)
         self._held = None
 
     @property
@@ -603,9 +603,11 @@ class FaultInjector:
         out = []
         drop, dup, reorder, garbage = self.p
         r = self.rng
+        ev = self.events
         self.counts["datagrams"] += 1
         if garbage and r.random() < garbage:
             out.append(self._garbage())
+            ev.append(None)
             self.counts["garbage"] += 1
         x = r.random()
         if x < drop:
@@ -614,17 +616,17 @@ class FaultInjector:
         elif x < drop + dup:
             self.counts["duplicated"] += 1
             out.extend((data, data))
-            self.delivered_seqs.append(seq)
+            ev.extend((seq, seq))
         elif x < drop + dup + reorder and self._held is None:
             self.counts["reordered"] += 1
             self._held = (data, seq)
             return out
         else:
             out.append(data)
-            self.delivered_seqs.append(seq)
+            ev.append(seq)
         if self._held is not None:
             out.append(self._held[0])
-            self.delivered_seqs.append(self._held[1])
+            ev.append(self._held[1])
             self._held = None
         return out
 
@@ -633,26 +635,43 @@ class FaultInjector:
             return []
         data, seq = self._held
         self._held = None
-        self.delivered_seqs.append(seq)
+        self.events.append(seq)
         return [data]
 
-    def expected(self, highest_received=None):
-        """What a receiver should count: lost = dropped ids below the highest
-        delivered one (a drop at the very end is not noticed), duplicates,
-        reordered = held-back datagrams that arrived after a newer one,
-        malformed = garbage."""
-        top = max(self.delivered_seqs) if highest_received is None and self.delivered_seqs \
-            else (highest_received if highest_received is not None else -1)
-        lost = sum(1 for s in self.dropped_seqs if s <= top)
-        reordered = 0
-        seen_max = -1
-        for s in self.delivered_seqs:
-            if s < seen_max:
-                reordered += 1
-            seen_max = max(seen_max, s)
-        dups = self.counts["duplicated"]
-        return {"lost": lost, "duplicates": dups, "reordered": reordered,
-                "malformed": self.counts["garbage"]}
+    @property
+    def delivered_seqs(self):
+        return [e for e in self.events if e is not None]
+
+    def expected(self, last_read=None):
+        """What a receiver of the datagrams sent so far should have counted.
+
+        ``last_read``: the receiver read the stream up to the first arrival
+        of this sequence id and no further (a controller ending its run);
+        None: it read everything.  Lost = dropped ids below the highest one
+        read (a drop at the very end is not noticed); duplicates = second
+        copies read; reordered = ids read after a newer one; malformed =
+        garbage datagrams read.
+        """
+        ev = self.events
+        if last_read is not None:
+            try:
+                ev = ev[:ev.index(last_read) + 1]
+            except ValueError:
+                pass
+        seen, top = set(), -1
+        dups = reordered = garbage = 0
+        for e in ev:
+            if e is None:
+                garbage += 1
+            elif e in seen:
+                dups += 1
+            else:
+                if e < top:
+                    reordered += 1
+                seen.add(e)
+                top = max(top, e)
+        lost = sum(1 for s in set(self.dropped_seqs) if s < top and s not in seen)
+        return {"lost": lost, "duplicates": dups, "reordered": reordered, "malformed": garbage}
 
 
 class Link:

@@ -9,7 +9,7 @@ initialises it, runs it, and closes the loop in real time:
 
     at its deadline k (phase-locked to the arrival of the slave's y_k):
       wait for y_k (DAT_input_output, sequence id k) until deadline_k + window
-      (default 0.25*Ts), else keep the last y (counted);
+      (default 0.5*Ts), else keep the last y (counted);
       read the Trajectory's references at t_k, set the controller FMU's
       inputs, doStep(t_k, Ts), read u_k; send u_k (sequence id k);
       Trajectory.doStep(t_k, Ts).
@@ -49,7 +49,7 @@ from .slave import InputChannel
 DATA_COMMAND, DATA_SENSORS = 1, 2
 SLAVE_ID = 1
 PLANT_OUTPUTS = ("x", "v", "p1", "p2", "F")
-DEFAULT_WINDOW = 0.25
+DEFAULT_WINDOW = 0.5
 #: Steps between phase re-estimates.
 PHASE_BLOCK = 500
 
@@ -475,6 +475,10 @@ class HilMaster:
                             continue
                     pdu = self._rx_control(data)
                     if pdu is None:
+                        continue
+                    if pdu.type == PduType.DAT_input_output:  # wrong data id or size
+                        self._malformed(f"DAT_input_output of {len(data)} bytes, data id "
+                                        f"{pdu.data_id}")
                         continue
                     last_rx = clock()
                     if pdu.type == PduType.NTF_state_changed and pdu.state_id != State.RUNNING:

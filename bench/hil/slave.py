@@ -10,7 +10,7 @@ master, docs/INTERFACES.md): the slave runs its own 500 Hz clock,
 deadline k it sends its outputs y_k (the state at t_k) as DAT_input_output
 with sequence id k, then waits for the command u_k (the master's
 DAT_input_output with sequence id k) until the *command deadline*
-``deadline_k + window`` (default 0.6*Ts), then steps the FMU
+``deadline_k + window`` (default 0.8*Ts), then steps the FMU
 ``doStep(t_k, Ts)`` with u_k held.  So when u_k arrives in time, the run is
 the offline co-simulation sample by sample (the FMU integrates [t_k,
 t_k+1) in wall time [deadline_k + latency, deadline_k+1), as a rig's model
@@ -21,6 +21,16 @@ is applied until commands resume (reported).  When nothing at all has come
 from the master for ``timeout`` seconds, the master is taken as gone: the
 run ends (ERROR_HANDLING -> ERROR_RESOLVED) with a message, the session is
 closed.
+
+Budget of one 2 ms period (defaults): y_k out at deadline_k; the master
+waits for it until its own deadline_k + 0.5*Ts (its deadlines are
+phase-locked to the arrival of y_k), computes (p99 ~0.3 ms) and sends u_k;
+the plant takes u_k until deadline_k + 0.8*Ts and steps (p99 ~0.2 ms),
+done before deadline_k+1.  The offline equivalent is the co-simulation of
+bench.master.run_fmus (same FMUs, same order); a HIL run in which no
+sample missed its window gives its numbers exactly.  A missed window is a
+one-sample delay of that u (or y): the nonlinear force loop is sensitive to
+it (kF*Ts = 0.3), so pressures move by tens of kPa per missed sample.
 
 Counters of the command channel (received, fresh, duplicates, reordered,
 late, lost, malformed, held steps, watchdog trips, fail-safe steps) and the
@@ -43,7 +53,7 @@ from .dcp import Error, PduType, State
 from .realtime import Pacer, Timing, format_summary, quiet_gc
 
 #: The slave's DCP id given at register is the master's choice; this is ours before.
-DEFAULT_WINDOW = 0.6
+DEFAULT_WINDOW = 0.8
 
 
 def log_stderr(msg):
@@ -773,6 +783,7 @@ class PlantSlave:
                 compute += end - c2
                 timing.add(late, compute, end - now, end > pacer.deadline(k + 1))
                 k += 1
+        link.flush(target)
         timing.wall_end_ns = clock()
         self.steps_run = k
 
