@@ -716,12 +716,16 @@ def stale_fmus(fmu_dir=None, names=FMU_NAMES, builder=None):
     by build_fmus.py's source digest when it is there, else by file times."""
     d = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
     digest = getattr(builder, "source_digest", None)
+    is_fresh = getattr(builder, "is_fresh", None)
     newest = None
     out = []
     for name in names:
         p = d / f"{name}.fmu"
         if not p.is_file():
             out.append(name)
+        elif is_fresh is not None:
+            if not is_fresh(name, d):
+                out.append(name)
         elif digest is not None:
             if _built_digest(p) != digest(name):
                 out.append(name)
