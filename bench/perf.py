@@ -225,6 +225,11 @@ def report(res):
         f"FMI vs. the compiled in-process loop:                       {res['ratio_fmi_compiled']:.1f}x"
         f" (best of repeats {res['ratio_best_fmi_compiled']:.1f}x)",
         "",
+        f"floor: 8 FMI calls per sample x {res['fmi_call_floor_us']:.2f} us = "
+        f"{8 * res['fmi_call_floor_us']:.1f} us of boundary crossing alone, against "
+        f"{us(res['step_loop']):.1f} us for the whole Python step loop and "
+        f"{us(res['compiled']):.1f} us compiled",
+        "",
         f"load average at the end: {', '.join(f'{v:.1f}' for v in res['load_average'])} "
         f"on {os.cpu_count()} cores (other processes inflate the wall times)",
         f"FMU run vs. in-process run: max relative difference {res['fmi_max_rel_diff']:.3g}"
