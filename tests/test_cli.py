@@ -135,3 +135,20 @@ def test_perf_reports_all_figures(fmu_dir, tmp_path):
     res = json.loads((tmp_path / "perf.json").read_text())
     assert res["fmi"] > 0 and res["rt_factor"] == pytest.approx(res["sim_time"] / res["fmi"])
     assert res["fmi_max_rel_diff"] <= 1e-9
+
+
+def test_fmu_error_is_one_line_and_exit_2(fmu_dir, tmp_path, monkeypatch, capsys):
+    """A value the FMU rejects reaches the user as the FMU's own message."""
+    original = master.controller_parameters
+
+    def bad_gain(exp):
+        values = original(exp)
+        values["kF"] = float("inf")
+        return values
+
+    monkeypatch.setattr(master, "controller_parameters", bad_gain)
+    assert main(["run", "position_sine_4hz", "--duration", "0.1", "--fmu-dir", str(fmu_dir),
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "NonlinearController" in err[0] and "kF = inf" in err[0], err
+    assert not (tmp_path / "o").exists()
