@@ -404,10 +404,16 @@ class FmuUnit:
         except Exception as exc:
             raise self._error("setting parameters", getattr(exc, "status", 3)) from None
 
-    def initialize(self, Ts, stop_time):
+    def setup(self, stop_time):
+        """fmi2SetupExperiment (start 0, the experiment's stop time)."""
         try:
             self.fmu.setupExperiment(startTime=0.0, stopTime=stop_time)
+        except Exception as exc:
+            raise self._error("fmi2SetupExperiment", getattr(exc, "status", 3)) from None
 
+    def initialize(self):
+        """Enter and exit initialization mode (the FMU applies its parameters)."""
+        try:
             self.fmu.enterInitializationMode()
             self.fmu.exitInitializationMode()
         except Exception as exc:
@@ -471,12 +477,14 @@ class FmuLoop:
             self.traj = self._unit("Trajectory", fmu_dir)
             self.plant = self._unit("HydraulicPlant", fmu_dir)
             self.ctrl = self._unit(exp.controller_fmu, fmu_dir)
+            stop = (exp.n - 1) * exp.Ts
+            for u in self.units:
+                u.setup(stop)
             self.traj.set_parameters(trajectory_parameters(exp), optional=("u_prbs", "u_prbs_dt"))
             self.plant.set_parameters(plant_parameters(exp))
             self.ctrl.set_parameters(controller_parameters(exp))
-            stop = (exp.n - 1) * exp.Ts
             for u in self.units:
-                u.initialize(exp.Ts, stop)
+                u.initialize()
             self._layout()
         except BaseException:
             self.close()
