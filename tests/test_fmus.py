@@ -821,3 +821,18 @@ def test_reset_gives_a_fresh_instance(open_fmu):
         f.fmu.doStep(k * TS, TS)
         ref.step(0.1)
     assert f.get("x", "v", "p1", "p2", "F") == list(ref.outputs())
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_fmpy_simulate_fmu(fmus, model):
+    """The stock importer path: fmpy.simulate_fmu with the DefaultExperiment step."""
+    from fmpy import simulate_fmu
+    start = {"HydraulicPlant": {"u": 0.1}, "HydraulicRig": {"u": 0.1, "adc_bits": 16},
+             "NonlinearController": {"x": 0.6, "p1": 2e6, "p2": 2.7e6, "x_ref": 0.61},
+             "LinearController": {"x": 0.6, "x_ref": 0.61}, "Trajectory": {"kind": 1, "n_moves": 1,
+                                                                           "move_d_0": 0.2}}[model]
+    res = simulate_fmu(str(fmus[model]), stop_time=0.2, step_size=TS, output_interval=TS,
+                       start_values=start)
+    assert len(res) == 101
+    for name in res.dtype.names:
+        assert np.all(np.isfinite(res[name])), name

@@ -23,6 +23,18 @@ this module holds what they have in common:
   physics state such as the plant's y and mode or the controller's observer,
   the phase of the instance) is saved and restored, and serialised as JSON
   (floats round-trip exactly).
+
+Which ``hydroservo`` an FMU runs: every FMU bundles the package in
+``resources/`` and its script simply does ``import hydroservo``.  pythonfmu
+inserts the FMU's resources folder at the front of ``sys.path`` at every
+fmi2Instantiate, so in a process that has not imported hydroservo yet the
+bundled copy of the first FMU instantiated is imported (an editable install
+is a meta-path finder *behind* sys.path and loses).  If the host imported
+hydroservo before (the bench, the tests), that module is used.  Either way
+all FMUs of a process share the first hydroservo imported, and a process
+keeps running the code it loaded first.  The bundled copy has no numba
+cache, so its first doStep compiles the kernels (about 10 s here); a host
+that imports hydroservo first uses the installed copy's cache.
 """
 import json
 import math
