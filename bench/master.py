@@ -410,9 +410,13 @@ class FmuUnit:
             self.fmu.setupExperiment(startTime=0.0, stopTime=stop_time)
         except Exception as exc:
             raise self._error("fmi2SetupExperiment", getattr(exc, "status", 3)) from None
+        self.set_up = True
 
-    def initialize(self):
-        """Enter and exit initialization mode (the FMU applies its parameters)."""
+    def initialize(self, Ts=None, stop_time=None):
+        """Enter and exit initialization mode (the FMU applies its parameters),
+        after fmi2SetupExperiment(0, stop_time) if :meth:`setup` was not called."""
+        if not getattr(self, "set_up", False):
+            self.setup(stop_time)
         try:
             self.fmu.enterInitializationMode()
             self.fmu.exitInitializationMode()
