@@ -293,13 +293,13 @@ def _dispatch_log(env, instance, status, category, message):
     entry = (int(status), (category or b"").decode("utf-8", "replace"),
              (message or b"").decode("utf-8", "replace"))
     unit = _LOG_SINK.get(name)
-    if unit is not None:
-        unit.log.append(entry)
-    else:
-        _ORPHAN_LOG.append((name,) + entry)
+    log = unit.log if unit is not None else _ORPHAN_LOG
+    if len(log) < _MAX_LOG or entry[0] >= 2:  # a chatty FMU cannot fill the memory
+        log.append(entry if unit is not None else (name,) + entry)
 
 
-_ORPHAN_LOG = []
+_ORPHAN_LOG = []  # messages of instances the master does not know
+_MAX_LOG = 1000
 
 
 def _c_logger():
