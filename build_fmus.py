@@ -419,7 +419,30 @@ def is_fresh(model, out=DEFAULT_OUT):
 
 
 def build(models, out, quiet=False):
-    """Build, post-process and validate the FMUs; returns {model: problems}."""
+    """Build, post-process and validate the FMUs; returns {model: problems}.
+
+    The work runs in a child process: pythonfmu's builder imports the FMU
+    scripts (by module name) and puts fmu_src on sys.path, which would leave
+    the calling process running the source modules instead of the FMUs'
+    copies, or build a modelDescription from a script module it had loaded
+    before.
+    """
+    import json
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--out", str(out), "--json", *models]
+    if quiet:
+        cmd.append("--quiet")
+    proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    lines = proc.stdout.splitlines()
+    if not quiet:
+        print("\n".join(lines[:-1]))
+    try:
+        return json.loads(lines[-1])
+    except (IndexError, ValueError):
+        raise RuntimeError(f"build_fmus failed (exit status {proc.returncode})") from None
+
+
+def _build_here(models, out, quiet=False):
+    """build(), in this process."""
     from fmpy.validation import validate_fmu
     from pythonfmu import FmuBuilder
 
@@ -463,6 +486,8 @@ def main(argv=None):
     ap.add_argument("--if-stale", action="store_true",
                     help="build only FMUs whose recorded source digest differs from the sources")
     ap.add_argument("-q", "--quiet", action="store_true")
+    ap.add_argument("--json", action="store_true",
+                    help="print {model: [problems]} as JSON on the last line (for build())")
     args = ap.parse_args(argv)
     models = args.models or list(MODELS) + [m for m in OPTIONAL_MODELS if (SRC / f"{m}.py").exists()]
     for m in models:
@@ -474,8 +499,13 @@ def main(argv=None):
         if fresh and not args.quiet:
             print(f"up to date: {', '.join(fresh)}")
         if not models:
+            if args.json:
+                print("{}")
             return 0
-    results = build(models, args.out, args.quiet)
+    results = _build_here(models, args.out, args.quiet)
+    if args.json:
+        import json
+        print(json.dumps(results))
     bad = {m: p for m, p in results.items() if p}
     if bad:
         print(f"build_fmus: validation problems in {', '.join(bad)}", file=sys.stderr)
