@@ -60,7 +60,6 @@ import itertools
 import logging
 import math
 import os
-import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path

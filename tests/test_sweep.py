@@ -81,6 +81,7 @@ def test_injected_failure_is_isolated(spec_file, in_process, tmp_path):
     victim = "position_sine_4hz:0001"   # shares its chunk with case 0000
     res = sw.run_sweep(spec_file, tmp_path, in_process=True, progress=False, report=False,
                        inject={victim})
+    assert res.n_run == N_CASES and res.n_failed == 2 + 1   # 2 out-of-range beta + the victim
     got = by_id(sw.read_results(tmp_path / "results.csv"))
     assert len(got) == N_CASES
     assert got[victim]["status"] == "failed" and "injected failure" in got[victim]["error"]
