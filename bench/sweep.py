@@ -574,7 +574,11 @@ def _execute(tasks, scheduler, n_workers, in_process):
         for task in tasks:
             yield _safe_chunk(task)
         return
-    from dask.distributed import Client, LocalCluster, as_completed
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise SweepError("dask.distributed is not installed: pip install 'dask[distributed]' "
+                         "or run with --in-process") from None
     cluster = None
     if scheduler:
         client = Client(scheduler)
