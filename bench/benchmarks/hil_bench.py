@@ -78,7 +78,8 @@ def measure(duration=60.0, scenario="position_sine_2hz", rt_priority=0, out=None
                               "--out", str(out), *common,
                               *(["--cpu", "1"] if pin else [])], cwd=ROOT, env=_env(),
                              capture_output=True, text=True, timeout=duration + 180)
-        plant.wait(60)
+        if ctl.returncode == 0:
+            plant.wait(60)
     finally:
         if plant.poll() is None:
             plant.kill()

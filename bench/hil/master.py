@@ -414,7 +414,7 @@ class HilMaster:
         period = pacer.period_ns
         plant = self.plant
         mute_k = None if self.mute_after is None else int(round(self.mute_after / Ts))
-        # start: STC_run, then y_0 fixes the phase
+        # start: STC_run, then the first y fixes the phase
         gc.collect()
         link.send(run_pdu)
         t_end = time.monotonic() + max(self.timeout, 1.0)
@@ -432,11 +432,12 @@ class HilMaster:
             data = pkt[0]
             if len(data) == s_size and data[0] == 0xF0:
                 vals = s_unpack(data)
-                if vals[2] == DATA_SENSORS and vals[1] == 0:
+                if vals[2] == DATA_SENSORS and vals[1] < 0x8000:
+                    # the first sample (y_0, or a later one if y_0 was lost) fixes the phase
                     r = clock()
-                    ch.accept(0, vals[3:], r, 0)
+                    ch.accept(vals[1], vals[3:], r, 0)
                     y = vals[3:]
-                    pacer.start(r)
+                    pacer.start(r - vals[1] * pacer.period_ns)
                     continue
             pdu = self._rx_control(data)
             if pdu is not None and pdu.type == PduType.RSP_ack and pdu.resp_seq == self.seq:
