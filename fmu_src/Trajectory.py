@@ -58,6 +58,8 @@ class Trajectory(fs.SlaveBase):
         P("u_f0", 0.0, "Hz", "chirp start frequency")
         P("u_f1", 0.0, "Hz", "chirp end frequency")
         P("u_T", 0.0, "s", "chirp duration (then held at u_f1)")
+        P("u_prbs", 0.0, "1", "amplitude of the pseudo-random binary signal added to u_ref (0: none)")
+        P("u_prbs_dt", 0.0, "s", "switching interval of the PRBS")
 
     def apply_parameters(self):
         src = self._source
@@ -75,7 +77,8 @@ class Trajectory(fs.SlaveBase):
         else:
             Pt = tr.moves(g["x0"], [(g[f"move_t_{i}"], g[f"move_d_{i}"], g[f"move_T_{i}"])
                                     for i in range(n)])
-        self._Pt = tr.with_command(Pt, g["u_off"], g["u_amp"], g["u_f0"], g["u_f1"], g["u_T"])
+        self._Pt = tr.with_command(Pt, g["u_off"], g["u_amp"], g["u_f0"], g["u_f1"], g["u_T"],
+                                   g["u_prbs"], g["u_prbs_dt"])
         self._t = self._t_start
         self._publish()
 
@@ -85,7 +88,8 @@ class Trajectory(fs.SlaveBase):
         self._v[0:tr.N_OUT] = out.tolist()
 
     def step(self, t, h):
-        self._t = t + h
+        # on the sample grid t_start + k*h exactly (t + h accumulates rounding)
+        self._t = self._t_start + round((t + h - self._t_start) / h) * h
         self._publish()
 
     def save_internal(self):

@@ -53,7 +53,7 @@ CONTRACT = {
     "Trajectory": ([], list(tr.OUTPUTS),
                    ["kind", "x0", "amp", "freq", "f0", "famp", "ffreq", "n_moves"]
                    + [f"move_{k}_{i}" for i in range(16) for k in ("t", "d", "T")]
-                   + ["u_off", "u_amp", "u_f0", "u_f1", "u_T"]),
+                   + ["u_off", "u_amp", "u_f0", "u_f1", "u_T", "u_prbs", "u_prbs_dt"]),
 }
 RIG_EFFECTS = ["spool_fn", "spool_zeta", "spool_rate", "line_f", "line_zeta", "line_frac",
                "breakaway_pos", "breakaway_neg", "v_stribeck", "leak_C", "u_overlap",
@@ -445,7 +445,7 @@ def test_trajectory_outputs_at_the_current_time(open_fmu, params, Pt):
     for k in range(700):
         f.fmu.doStep(t, TS)
         t = t0 + (k + 1) * TS
-        tr.evaluate(t0 + k * TS + TS, Pt, out)
+        tr.evaluate(t0 + (k + 1) * TS, Pt, out)  # on the sample grid, like the in-process loop
         assert f.get(*tr.OUTPUTS) == out.tolist(), k
 
 

@@ -8,8 +8,8 @@ pure-Python path (useful for debugging).
 
 numba's own cache is invalidated only when the file defining a function
 changes, not when a kernel it calls (in another module) does.  So the cache
-lives in a directory named after a hash of *all* the core's sources: any
-edit anywhere in the core gives a fresh cache.
+lives in a directory named after a hash of all the core's modules that
+define kernels: any edit to one of them gives a fresh cache.
 """
 import hashlib
 import os
@@ -31,8 +31,10 @@ _HERE = Path(__file__).parent
 def _cache_dir():
     digest = hashlib.sha1()
     for path in sorted(_HERE.glob("*.py")):
-        digest.update(path.name.encode())
-        digest.update(path.read_bytes())
+        text = path.read_bytes()
+        if b"@kernel" in text or b"@parallel_kernel" in text:
+            digest.update(path.name.encode())
+            digest.update(text)
     name = f"numba-{digest.hexdigest()[:16]}"
     for base in (_HERE / "__pycache__", Path(tempfile.gettempdir()) / "hydroservo-cache"):
         try:

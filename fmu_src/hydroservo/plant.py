@@ -279,9 +279,9 @@ def check_plant_parameters(P, names=None):
         val = P[i]
         name = spec.name if names is None else names[i]
         if not math.isfinite(val):
-            raise ParameterError(f"parameter {name} = {val!r} is not a finite number")
+            raise ParameterError(f"parameter {name} = {float(val)!r} is not a finite number")
         if not spec.lo <= val <= spec.hi:
-            raise ParameterError(f"parameter {name} = {val!r} {spec.unit} is outside "
+            raise ParameterError(f"parameter {name} = {float(val)!r} {spec.unit} is outside "
                                  f"[{spec.lo:g}, {spec.hi:g}] ({spec.description})")
 
 
@@ -321,7 +321,7 @@ class Plant:
         """Set the state at rest/moving at x0, v0 with the given pressures."""
         s = self.P[STROKE]
         if not (math.isfinite(x0) and 0.0 <= x0 <= s):
-            raise ParameterError(f"x0 = {x0!r} m is outside the stroke [0, {s:g}]")
+            raise ParameterError(f"x0 = {float(x0)!r} m is outside the stroke [0, {s:g}]")
         for name, val in (("v0", v0), ("p1_0", p1_0), ("p2_0", p2_0)):
             if val is None or not math.isfinite(val):
                 raise ParameterError(f"{name} = {val!r} is not a finite number")
