@@ -310,7 +310,7 @@ class Slave:
 def slave(tmp_path_factory):
     if not (FMU_DIR / "HydraulicPlant.fmu").is_file():
         pytest.skip("FMUs not built (python build_fmus.py)")
-    s = Slave(tmp_path_factory.mktemp("hil"), "--sessions", "0", "--timeout", "3")
+    s = Slave(tmp_path_factory.mktemp("hil"), "--sessions", "0", "--timeout", "3", "--record-steps")
     yield s
     s.close()
 
@@ -324,41 +324,78 @@ def _run(slave, out=None, **kw):
     return rec, rep, logs
 
 
+_RUNS = []  # (rec, controller report, plant report) of the 5 s runs of this module
+
+
+def _five_seconds(slave, out):
+    n_before = len(slave.reports(0))
+    rec, rep, _ = _run(slave, out=out, duration=5.0)
+    plant = slave.reports(n_before + 1)[-1]
+    assert rep["ended"] is None and plant["ended"] == "deregistered"
+    assert len(rec) == 2501 and plant["steps"] >= 2501
+    for c in (rep["sensors"], plant["commands"]):
+        assert c["lost"] == 0 and c["malformed"] == 0 and c["duplicates"] == 0
+        assert c["reordered"] == 0
+    assert plant["watchdog"]["trips"] == 0
+    for name in ("trace.csv", "trace.json", "timing.txt", "timing.json", "lateness.png",
+                 "slave_description.xml"):
+        assert (out / name).is_file(), name
+    _RUNS.append((rec, rep, plant))
+    return rec, rep, plant
+
+
+def _misses(rep, plant):
+    return rep["sensors"]["held"] + plant["commands"]["held"]
+
+
+def _experiment(duration):
+    from bench.master import experiment
+    from bench.scenarios import get_scenario
+    return experiment(get_scenario(SCENARIO), duration=duration)
+
+
+def _assert_same(rec, data, cols=("u", "x", "p1", "p2", "v", "F", "x_ref", "F_ref", "v_est")):
+    for c in cols:
+        j = rec.columns.index(c)
+        ref = data[:, j]
+        np.testing.assert_allclose(rec[c], ref, rtol=0, atol=1e-9 * max(1.0, np.ptp(ref)),
+                                   err_msg=c)
+
+
+@NEEDS_FMUS
+def test_loopback_run_is_the_offline_cosimulation_with_its_misses(slave, tmp_path):
+    """A 5 s real-time run equals, sample by sample, the offline co-simulation
+    of the same FMUs in which the samples that missed their window (recorded
+    by both sides) are held as they were in the run -- whatever the load."""
+    from bench.hil.master import replay_offline
+    rec, rep, plant = _five_seconds(slave, tmp_path)
+    off = replay_offline(rec, plant["applied"], _experiment(5.0))
+    _assert_same(rec, off)
+
+
 @NEEDS_FMUS
 def test_loopback_run_matches_the_offline_cosimulation(slave, tmp_path):
-    """5 s in real time, nothing lost: the offline co-simulation's numbers.
-
-    A sample that misses its window on a loaded machine is a one-sample
-    delay (the run is then no longer "nothing lost"): up to three tries for
-    a run without one; if none, the machine did not give real time and the
-    equivalence is not checked (skip, with the figures)."""
+    """5 s in real time with nothing lost and no sample late: the offline
+    co-simulation (bench.master.run_fmus) within the csv-compare tube, in
+    fact to 1e-9.  A late sample is a one-sample delay, so the run must have
+    none: up to four runs for one; if none, the machine did not give real
+    time and this is skipped with the figures (the test above still holds)."""
     from bench.master import run_fmus
     from bench.scenarios import get_scenario
     from bench.tube import compare_traces
+    runs = [r for r in _RUNS if _misses(r[1], r[2]) == 0]
+    tries = [_misses(r[1], r[2]) for r in _RUNS]
+    while not runs and len(tries) < 4:
+        r = _five_seconds(slave, tmp_path / f"run{len(tries)}")
+        tries.append(_misses(r[1], r[2]))
+        if tries[-1] == 0:
+            runs.append(r)
+    if not runs:
+        pytest.skip(f"no run kept real time on this machine (samples late per run: {tries}; "
+                    f"load {os.getloadavg()}): no equivalence to check")
+    rec = runs[0][0]
     off = run_fmus(get_scenario(SCENARIO), duration=5.0)
     ref = {c: off[c] for c in ("time", "x", "p1", "p2", "u")}
-    tries = []
-    for attempt in range(3):
-        n_before = len(slave.reports(0))
-        out = tmp_path / f"run{attempt}"
-        rec, rep, _ = _run(slave, out=out, duration=5.0)
-        plant = slave.reports(n_before + 1)[-1]
-        assert rep["ended"] is None and plant["ended"] == "deregistered"
-        assert len(rec) == 2501 and plant["steps"] >= 2501
-        for c in (rep["sensors"], plant["commands"]):
-            assert c["lost"] == 0 and c["malformed"] == 0 and c["duplicates"] == 0
-            assert c["reordered"] == 0
-        assert plant["watchdog"]["trips"] == 0
-        for name in ("trace.csv", "trace.json", "timing.txt", "timing.json", "lateness.png",
-                     "slave_description.xml"):
-            assert (out / name).is_file(), name
-        held = rep["sensors"]["held"] + plant["commands"]["held"]
-        tries.append(held)
-        if held == 0:
-            break
-    else:
-        pytest.skip(f"no run kept real time on this machine (samples late per try: {tries}; "
-                    f"load {os.getloadavg()}): no equivalence to check")
     cand = {c: rec[c] for c in ("time", "x", "p1", "p2", "u")}
     results = compare_traces(ref, cand, ["x", "p1", "p2", "u"])
     assert all(r.passed for r in results), [(r.variable, r.max_excursion) for r in results]
@@ -380,6 +417,9 @@ def test_faults_are_counted_and_survived(slave):
     # every sample the plant stepped without its own command is accounted for
     assert got["held"] >= got["lost"]
     assert plant["watchdog"]["trips"] == 0
+    # and the run is the offline co-simulation with these misses
+    from bench.hil.master import replay_offline
+    _assert_same(rec, replay_offline(rec, plant["applied"], _experiment(3.0)))
 
 
 @NEEDS_FMUS
@@ -480,3 +520,17 @@ def test_vanishing_plant_ends_the_controller_run_cleanly(tmp_path):
     assert "Traceback" not in err
     assert re.search(r"error: plant at 127\.0\.0\.1:\d+ silent for 0\.5 s: run ended at t = ", err)
     assert (out / "trace.csv").is_file() and (out / "timing.txt").is_file()
+
+
+@NEEDS_FMUS
+def test_no_slave_is_a_clear_error():
+    import socket
+    from bench.hil.master import HilError, run_hil
+    from bench.scenarios import get_scenario
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    addr = s.getsockname()
+    s.close()  # nobody listens there now
+    with pytest.raises(HilError, match=r"no DCP slave answers at 127\.0\.0\.1:\d+ "
+                                       r"\(STC_register unacknowledged"):
+        run_hil(get_scenario(SCENARIO), addr, duration=0.1, log=lambda m: None)

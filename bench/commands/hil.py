@@ -47,6 +47,9 @@ def add_arguments(p):
                    help="exit when no master registers within this many seconds")
     g.add_argument("--report", default=None, help="write the session report(s) as JSON here")
     g.add_argument("--describe", default=None, help="write the DCP slave description XML here")
+    g.add_argument("--record-steps", action="store_true",
+                   help="put the index of the command applied at every step into the report "
+                        "(for bench.hil.master.replay_offline)")
     g = p.add_argument_group("controller")
     g.add_argument("--scenario", default="position_sine_2hz", help="scenario name (python -m bench list)")
     g.add_argument("--duration", type=float, default=None, help="seconds to run (default: the scenario's)")
@@ -122,7 +125,8 @@ def run_plant(args):
     try:
         slave = PlantSlave(model, bind, timeout=args.timeout, watchdog=args.watchdog,
                            window=args.window if args.window is not None else DEFAULT_WINDOW,
-                           faults=_faults(args), describe=args.describe, report_path=args.report)
+                           faults=_faults(args), describe=args.describe, report_path=args.report,
+                           record_steps=args.record_steps)
     except OSError as exc:
         raise BenchError(f"hil: cannot bind {bind[0]}:{bind[1]} ({exc.strerror})") from None
     print(f"hil {args.role}: {args.scheduling}", file=sys.stderr, flush=True)

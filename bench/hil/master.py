@@ -18,6 +18,12 @@ Row k of the trace holds the plant's samples at t_k and u_k (the offline
 convention of docs/INTERFACES.md), so with no loss the trace is the offline
 co-simulation (:func:`bench.master.run_fmus`) of the same scenario.
 
+A sample that misses its window is a one-sample delay of that y (here) or
+u (at the plant); both sides record them (``y_age`` in the trace, the
+slave's ``--record-steps`` report), and :func:`replay_offline` re-runs the
+same FMUs offline with exactly those misses: it reproduces a HIL run's
+numbers whatever the load (tests/test_hil.py).
+
 Phase lock: the master's schedule ``t0 + k*Ts`` starts at the arrival of
 y_0 and is pulled earlier whenever a y_k arrives earlier than its deadline
 (t0 tracks the least transport delay; re-estimated every 500 steps, so a
@@ -627,3 +633,47 @@ def write_outputs(out, rec, report, master, exp):
     if master.timing is not None and master.timing.n:
         lateness_histogram(out / "lateness.png", {"controller": master.timing},
                            title=f"HIL start lateness, scenario {exp.scenario.name}")
+
+
+def replay_offline(rec, applied, exp=None, fmu_dir=None, plant_fmu="HydraulicPlant"):
+    """The offline co-simulation of a HIL run *with its timing misses*: the
+    same FMUs stepped in process, where row k's controller reads the plant
+    output the HIL master used (``y_age`` of the record) and plant step k
+    applies the command the slave applied (``applied``, the slave's
+    ``--record-steps`` report: command index, -1 fail-safe, -2 none yet).
+    With no miss it is :func:`bench.master.run_fmus`; with misses it must
+    still give the HIL run's numbers exactly.  Returns an array like the
+    record's data (without y_age)."""
+    from bench.master import experiment, fmu_path, plant_parameters
+    from .slave import FmuPlantModel
+    if exp is None:
+        raise ValueError("replay_offline needs the experiment (bench.master.experiment)")
+    n = len(rec)
+    age = np.asarray(rec["y_age"], dtype=int)
+    plant = FmuPlantModel(plant_fmu, fmu_path(plant_fmu, fmu_dir))
+    side = FmuControllerSide(exp, fmu_dir)
+    out = np.full((n, len(side.columns)), np.nan)
+    try:
+        plant.instantiate(plant_parameters(exp))
+        plant.initialize(exp.Ts)
+        plant.io(["u"], PLANT_OUTPUTS)
+        ys = [tuple(plant.outputs())]
+        us = []
+        p = 0  # plant steps done
+        for m in range(n):
+            need = m - age[m]
+            while len(ys) <= need:  # the plant ran ahead of the master
+                j = applied[p]
+                if j >= len(us):
+                    raise ValueError(f"plant step {p} applied command {j}, not computed yet")
+                plant.set_inputs([us[j] if j >= 0 else 0.0])
+                plant.step(p * exp.Ts, exp.Ts)
+                p += 1
+                ys.append(tuple(plant.outputs()))
+            u = side.compute(m, m * exp.Ts, ys[need], out[m])
+            us.append(u)
+            side.advance(m * exp.Ts)
+    finally:
+        side.close()
+        plant.close()
+    return out

@@ -37,6 +37,7 @@ late, lost, malformed, held steps, watchdog trips, fail-safe steps) and the
 timing statistics are printed at the end of every session and written as
 JSON with ``--report FILE``.
 """
+from array import array
 import json
 import math
 import struct
@@ -309,8 +310,9 @@ class PlantSlave:
 
     def __init__(self, model, bind=("127.0.0.1", 0), rate=500.0, timeout=2.0, watchdog=0.05,
                  window=DEFAULT_WINDOW, faults=None, log=log_stderr, spin_ns=None,
-                 describe=None, report_path=None):
+                 describe=None, report_path=None, record_steps=False):
         self.model = model
+        self.record_steps = record_steps
         self.report_path = report_path
         self.link = dcp.Link(bind, faults=faults)
         self.addr = self.link.addr
@@ -695,7 +697,7 @@ class PlantSlave:
         target = self.target
         u = list(ch.value) if ch.value is not None else [0.0] * len(self.in_names)
         model.set_inputs(u)
-        self.u_applied = []
+        self.applied = array("l")  # per step: sequence index of the command applied
         self.failsafe_steps = 0
         self.watchdog_trips = 0
         start = getattr(self, "_run_start", 0)
@@ -778,7 +780,8 @@ class PlantSlave:
                     raise PeerGone(f"master {self.master[0]}:{self.master[1]} gone")
                 model.set_inputs(u)
                 model.step(t, Ts)
-                self.u_applied.append(u[0])
+                self.applied.append(-1 if self.failsafe else
+                                    (ch.highest if ch.value is not None else -2))
                 end = clock()
                 compute += end - c2
                 timing.add(late, compute, end - now, end > pacer.deadline(k + 1))
@@ -796,6 +799,9 @@ class PlantSlave:
                           "failsafe_steps": getattr(self, "failsafe_steps", 0)},
              "events": list(self.events), "steps": getattr(self, "steps_run", 0),
              "window": self.window, "timing": self.timing.summary() if self.timing else None}
+        if self.record_steps and hasattr(self, "applied"):
+            # per step: the index of the command applied (-1 fail-safe u = 0, -2 none yet: u = 0)
+            r["applied"] = self.applied.tolist()
         return r
 
     @staticmethod
