@@ -16,7 +16,10 @@ figures are what the machine gave at that time.
 
 ``--rt-priority N`` runs both sides under SCHED_FIFO (needs root or
 CAP_SYS_NICE), ``--pin`` pins the plant to CPU 0 and the controller to
-CPU 1; the default is normal scheduling, unpinned.
+CPU 1; the default is normal scheduling, unpinned.  First, ``--baseline``
+seconds of the pacer alone (no FMU, no network) under the same scheduling
+give the machine's own floor: on a shared VM, millisecond stalls that no
+priority removes show up there too.
 """
 import argparse
 import json
@@ -104,6 +107,31 @@ def measure(duration=60.0, scenario="position_sine_2hz", rt_priority=0, out=None
     return res
 
 
+def baseline(seconds=10.0, rt_priority=0, cpu=None):
+    """The machine's floor: the same pacer with no work, no FMU, no network,
+    in this process under the same scheduling (start lateness summary)."""
+    from bench.hil.realtime import Pacer, Timing, quiet_gc, realtime_priority
+    old_aff = os.sched_getaffinity(0)
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
+    try:
+        with realtime_priority(rt_priority), quiet_gc():
+            pacer = Pacer(0.002)
+            tm = Timing(0.002, int(seconds * 500) + 1)
+            tm.wall_start_ns = pacer.start()
+            for k in range(int(seconds * 500)):
+                now, late = pacer.wait(k)
+                tm.add(late, 0, 0, False)
+            tm.wall_end_ns = time.perf_counter_ns()
+    finally:
+        os.sched_setaffinity(0, old_aff)
+    s = tm.summary()
+    lat = tm.lateness
+    s["over_200us"] = int((lat > 200_000).sum())
+    s["over_1ms"] = int((lat > 1_000_000).sum())
+    return s
+
+
 def format_result(res):
     lines = [f"HIL loopback benchmark: {res['duration_s']:g} s at 500 Hz, two processes, "
              f"{res['scheduling']}, scenario {res['scenario']}",
@@ -120,6 +148,13 @@ def format_result(res):
                      f"{res[chan]['held']:>7d}")
     ok = all(res[s]["lateness"]["p99_us"] <= TARGET_P99_US and
              res[s]["overrun_share"] <= TARGET_OVERRUN_SHARE for s in ("plant", "controller"))
+    b = res.get("baseline")
+    if b:
+        la = b["lateness"]
+        lines.append(f"{'floor':<11}{la['p50_us']:>8.1f}us{la['p99_us']:>7.1f}us{la['max_us']:>8.0f}us"
+                     f"   (the pacer alone, {b['sim_s']:.0f} s, same scheduling: "
+                     f"{b['over_200us']} starts > 200 us, {b['over_1ms']} > 1 ms = "
+                     f"{100 * b['over_1ms'] / max(1, b['steps']):.3f} %)")
     lines.append(f"target p99 <= {TARGET_P99_US:.0f} us and overruns <= "
                  f"{100 * TARGET_OVERRUN_SHARE:.1f} %: {'met' if ok else 'NOT met'}")
     lines.append(f"held = samples whose peer value missed its window (kept the last one); "
@@ -135,12 +170,18 @@ def main(argv=None):
     p.add_argument("--rt-priority", type=int, default=0)
     p.add_argument("--pin", action="store_true",
                    help="pin the plant to CPU 0 and the controller to CPU 1")
+    p.add_argument("--baseline", type=float, default=10.0,
+                   help="seconds of the pacer alone (no FMU, no network) first, as the "
+                        "machine's floor; 0 = skip (default 10)")
     p.add_argument("--fmu-dir", default=None)
     p.add_argument("--out", default=None, help="directory for the run's outputs")
     p.add_argument("--json", default=None, help="write the figures as JSON here")
     args = p.parse_args(argv)
+    base = baseline(args.baseline, args.rt_priority, 0 if args.pin else None) \
+        if args.baseline > 0 else None
     res = measure(args.duration, args.scenario, args.rt_priority, args.out, args.fmu_dir,
                   args.pin)
+    res["baseline"] = base
     print(format_result(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2, default=str) + "\n")
