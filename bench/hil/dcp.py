@@ -77,6 +77,28 @@ one) is a retransmission: the slave sends its last response again.
 
 Operating mode: soft real time (SRT): the slave steps on its own clock and
 a missed deadline is counted, not fatal.
+
+How the bench uses it (bench.hil.slave / bench.hil.master):
+
+- one UDP socket per side carries control and data PDUs; the master
+  registers with the slave's control address, configures the slave's output
+  data id to its own address (CFG_target_network_information) and sends its
+  commands to the slave's control port (CFG_source_network_information
+  names it); one master per slave at a time;
+- STC_register carries the slave description's uuid, which is the FMU's
+  GUID: a master with the description of another FMU (or of an older build)
+  is refused with RSP_nack INVALID_UUID;
+- data id 1: master -> slave, the command (u, float64); data id 2: slave ->
+  master, the plant outputs (x, v, p1, p2, F, float64); CFG_steps 1 for
+  both (the only value accepted); CFG_time_res 1/rate;
+- the DAT_input_output sequence id is the sample index k (mod 2**16):
+  both sides send exactly one data PDU per period, so it is also the
+  standard's per-data-id PDU counter; receivers unwrap it and count
+  duplicates, reordered, late and lost PDUs;
+- the plant's parameters (rig values, initial state) go in CFG_parameter
+  (float64, int32 for FMI Integer) before STC_prepare;
+- control PDUs are retransmitted by the master (5 times, 0.2 s apart); no
+  heartbeat: a silent peer is detected on the data stream (timeouts).
 """
 import ipaddress
 import random
