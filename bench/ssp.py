@@ -1,0 +1,525 @@
+"""SSP 1.0 systems of a scenario, and running them in other FMI tools.
+
+:func:`write_ssp` packs a scenario's three FMUs (Trajectory, the controller,
+HydraulicPlant) into an SSP file: a zip with ``SystemStructure.ssd`` and
+``resources/<Model>.fmu``.  The system is written in the subset that fmpy,
+libcosim and Ecos all accept (shared/notes/fmi.md):
+
+- one flat ``System`` of ``Component`` elements with
+  ``source="resources/<Model>.fmu"``, each listing its connected inputs and
+  outputs as ``Connectors``;
+- component-to-component ``Connection`` elements only (no system
+  connectors: libcosim rejects them; every input is connected, so the
+  references come from the Trajectory FMU);
+- the parameter values inline and named (``ParameterBinding`` /
+  ``ParameterValues`` / ``ssv:ParameterSet name="bench"``, one name for all
+  components: Ecos applies a named set across the system), *exactly* the values
+  :mod:`bench.master` sets for the scenario: they come from
+  :func:`bench.master.plant_parameters`, :func:`~bench.master.controller_parameters`
+  and :func:`~bench.master.trajectory_parameters` of the same
+  :class:`~bench.master.Experiment` (written with ``repr``, so they
+  round-trip bit for bit; Integer parameters as ``ssv:Integer``);
+- a ``DefaultExperiment`` with start and stop time and the OSP annotation
+  ``<osp:FixedStepAlgorithm baseStepSize="0.002"/>`` (libcosim's and Ecos's
+  fixed step; the step is the rig's Ts).
+
+Master schemes.  The bench's own master (:mod:`bench.master`, docs/INTERFACES.md)
+is Gauss-Seidel: trajectory -> controller -> plant, the command u_k computed
+from the samples at t_k reaches the plant in the same step.  libcosim's
+``fixed_step_algorithm`` (libcosim ``src/cosim/algorithm/fixed_step_algorithm.cpp``
+and ``slave_simulator.cpp``) is Jacobi:
+
+- initialisation: every slave's inputs are set (``do_iteration``: set
+  inputs, get outputs in initialisation mode, repeated n_slaves times), then
+  ``start_simulation`` = fmi2ExitInitializationMode followed by reading the
+  outputs, then one transfer of every connection (outputs -> inputs);
+- step k at t_k (the time is integer nanoseconds, ``t_k = k*2000000 ns``
+  converted to seconds as ``(k*2000000)/1e9``, the step size passed to
+  fmi2DoStep as ``t_k+1 - t_k`` in double, libcosim's ``to_double_duration``,
+  so it varies in the last bits from step to step): all slaves are stepped *in
+  parallel* (a worker pool), each one setting its buffered inputs, calling
+  fmi2DoStep(t_k, h) and reading its outputs; only after all have finished
+  are the outputs transferred to the connected inputs.
+
+So in libcosim the controller still computes u_k from x(t_k), p(t_k) and the
+references at t_k, but the plant steps [t_k, t_k+1) with the command of the
+step before, u_{k-1} (u_{-1} = the controller's output after
+initialisation, its start value 0): one sample of extra delay in the loop.
+:func:`run_jacobi` runs the very same scheme through fmpy (same FMUs, same
+call order per FMU, same step times) so that the two can be compared to
+rounding; the Gauss-Seidel bench run differs from it by the delay.
+
+Records: row k holds the samples at t_k (plant outputs, references) and the
+controller's outputs computed from them (u_k ...), as in bench.master; in
+the Jacobi scheme the plant applied u_{k-1} over [t_k, t_k+1).
+"""
+import math
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+
+from hydroservo.errors import BenchError
+
+from . import master as M
+
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+}
+#: Description of libcosim's (and this module's Jacobi run's) master scheme.
+JACOBI_SCHEME = ("Jacobi (libcosim fixed_step_algorithm): all FMUs doStep(t_k, Ts) with the "
+                 "inputs transferred after step k-1; the controller computes u_k from the "
+                 "samples at t_k, the plant steps [t_k, t_k+1) with u_{k-1}; "
+                 "t_k = (k*Ts_ns)/1e9 s; row k = samples at t_k and u_k")
+#: Name of every component's inline parameter set.  libcosim applies a
+#: component's first set whatever its name; Ecos merges the sets of all
+#: components by name and applies one at ``init(parameter_set=NAME)``.
+PARAMETER_SET = "bench"
+#: The step of the DefaultExperiment, ns (the bench's 2 ms).
+STEP_NS = 2_000_000
+
+
+def _q(prefix, tag):
+    return f"{{{NS[prefix]}}}{tag}"
+
+
+for _p, _u in NS.items():
+    ET.register_namespace(_p, _u)
+
+
+# --------------------------------------------------------------------------- system
+def components(exp):
+    """[(component name, model, {parameter: value})] of the experiment, in the
+    order the bench steps them (trajectory, controller, plant)."""
+    return [("Trajectory", "Trajectory", M.trajectory_parameters(exp)),
+            (exp.controller_fmu, exp.controller_fmu, M.controller_parameters(exp)),
+            ("HydraulicPlant", "HydraulicPlant", M.plant_parameters(exp))]
+
+
+def connections(exp):
+    """[(start element, start connector, end element, end connector)]."""
+    ctrl = exp.controller_fmu
+    ins, _ = M.CONTROLLER_IO[ctrl]
+    out = []
+    for name in ins:
+        src = "HydraulicPlant" if name in M.PLANT_OUTPUTS else "Trajectory"
+        out.append((src, name, ctrl, name))
+    out.append((ctrl, "u", "HydraulicPlant", "u"))
+    return out
+
+
+def _model_variables(fmu):
+    from fmpy import read_model_description
+    md = read_model_description(str(fmu), validate=False)
+    return {v.name: v for v in md.modelVariables}
+
+
+def system_description(exp, fmus, name=None):
+    """The SystemStructure.ssd of the experiment (bytes); ``fmus`` maps a model
+    name to its FMU file (read for the variables' types and units)."""
+    name = name or exp.scenario.name
+    stop = (exp.n - 1) * exp.Ts
+    root = ET.Element(_q("ssd", "SystemStructureDescription"), {"version": "1.0", "name": name})
+    system = ET.SubElement(root, _q("ssd", "System"), {
+        "name": name, "description": f"{exp.scenario.description}; controller {exp.controller}, "
+                                     f"friction estimate {exp.friction}, rig {exp.rig.source}"})
+    elements = ET.SubElement(system, _q("ssd", "Elements"))
+    conns = connections(exp)
+    for comp, model, params in components(exp):
+        variables = _model_variables(fmus[model])
+        el = ET.SubElement(elements, _q("ssd", "Component"), {
+            "name": comp, "source": f"resources/{model}.fmu",
+            "type": "application/x-fmu-sharedlibrary"})
+        cons = ET.SubElement(el, _q("ssd", "Connectors"))
+        used = [c for c in conns if c[0] == comp or c[2] == comp]
+        names = []
+        for a, ac, b, bc in used:
+            names.append((bc, "input") if b == comp else (ac, "output"))
+        # every output of the FMU is a connector (recorded by the importers)
+        names += [(v.name, "output") for v in variables.values()
+                  if v.causality == "output" and (v.name, "output") not in names]
+        for cname, kind in names:
+            v = variables[cname]
+            c = ET.SubElement(cons, _q("ssd", "Connector"), {"name": cname, "kind": kind})
+            attrs = {"unit": v.unit} if v.type == "Real" and v.unit else {}
+            ET.SubElement(c, _q("ssc", "Real" if v.type == "Real" else "Integer"), attrs)
+        bindings = ET.SubElement(el, _q("ssd", "ParameterBindings"))
+        binding = ET.SubElement(bindings, _q("ssd", "ParameterBinding"))
+        pv = ET.SubElement(binding, _q("ssd", "ParameterValues"))
+        pset = ET.SubElement(pv, _q("ssv", "ParameterSet"),
+                             {"version": "1.0", "name": PARAMETER_SET})
+        plist = ET.SubElement(pset, _q("ssv", "Parameters"))
+        for pname, val in params.items():
+            v = variables.get(pname)
+            if v is None:
+                if val == 0 and pname in ("u_prbs", "u_prbs_dt"):
+                    continue  # as bench.master: an older FMU without the feature
+                raise BenchError(f"{fmus[model]}: FMU {model} has no parameter '{pname}'")
+            p = ET.SubElement(plist, _q("ssv", "Parameter"), {"name": pname})
+            if v.type == "Real":
+                ET.SubElement(p, _q("ssv", "Real"), {"value": repr(float(val))})
+            else:
+                if float(val) != int(val):
+                    raise BenchError(f"{model}: parameter {pname} = {val!r} must be an integer")
+                ET.SubElement(p, _q("ssv", "Integer"), {"value": str(int(val))})
+    cel = ET.SubElement(system, _q("ssd", "Connections"))
+    for a, ac, b, bc in conns:
+        ET.SubElement(cel, _q("ssd", "Connection"), {
+            "startElement": a, "startConnector": ac, "endElement": b, "endConnector": bc})
+    de = ET.SubElement(root, _q("ssd", "DefaultExperiment"),
+                       {"startTime": "0.0", "stopTime": repr(float(stop))})
+    ann = ET.SubElement(ET.SubElement(de, _q("ssd", "Annotations")), _q("ssc", "Annotation"),
+                        {"type": "com.opensimulationplatform"})
+    algo = ET.SubElement(ann, _q("osp", "Algorithm"))
+    ET.SubElement(algo, _q("osp", "FixedStepAlgorithm"), {"baseStepSize": repr(float(exp.Ts))})
+    ET.indent(root, space="  ")
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8") + b"\n"
+
+
+def write_ssp(scenario, out, rig=None, controller=None, friction=None, duration=None,
+              fmu_dir=None):
+    """Write the SSP of a scenario (a name, Scenario or Experiment) to ``out``;
+    returns (path, Experiment)."""
+    exp = experiment_of(scenario, rig, controller, friction, duration)
+    if abs(exp.Ts * 1e9 - round(exp.Ts * 1e9)) > 1e-6:
+        raise BenchError(f"Ts = {exp.Ts!r} s is not a whole number of nanoseconds (libcosim)")
+    models = [m for _, m, _ in components(exp)]
+    d = M.ensure_fmus(fmu_dir, names=tuple(models), log=lambda *_: None)
+    fmus = {m: M.fmu_path(m, d) for m in models}
+    ssd = system_description(exp, fmus)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".part")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("SystemStructure.ssd", ssd)
+        for m, path in fmus.items():
+            z.write(path, f"resources/{m}.fmu")
+    tmp.replace(out)
+    return out, exp
+
+
+def experiment_of(scenario, rig=None, controller=None, friction=None, duration=None):
+    """An :class:`bench.master.Experiment` from a scenario name, Scenario or Experiment."""
+    if isinstance(scenario, M.Experiment):
+        return scenario
+    if isinstance(scenario, str):
+        from .scenarios import get_scenario
+        scenario = get_scenario(scenario)
+    return M.experiment(scenario, rig, controller, friction, duration)
+
+
+# --------------------------------------------------------------------------- runs
+def step_times(n, step_ns=STEP_NS):
+    """t_k as libcosim passes them to fmi2DoStep: (k*step_ns)/1e9."""
+    return [k * step_ns / 1e9 for k in range(n)]
+
+
+def _clock(n, Ts, clock):
+    """(t_k, h_k) for k < n as the importer passes them to fmi2DoStep."""
+    if clock == "libcosim":
+        ns = int(round(Ts * 1e9))
+        t = step_times(n + 1, ns)
+        return t[:n], [b - a for a, b in zip(t[:-1], t[1:])]
+    if clock == "ecos":  # Ecos: currentTime += stepSize, h constant
+        t, acc = [], 0.0
+        for _ in range(n):
+            t.append(acc)
+            acc = acc + Ts
+        return t, [Ts] * n
+    raise ValueError(f"clock {clock!r}: expected 'libcosim' or 'ecos'")
+
+
+def run_jacobi(scenario, rig=None, controller=None, friction=None, duration=None, fmu_dir=None,
+               clock="libcosim"):
+    """The experiment through the FMUs with fmpy in libcosim's Jacobi scheme
+    (see the module docstring); returns a :class:`bench.master.Record` with the
+    columns of :func:`bench.master.run_fmus`.  ``clock`` "libcosim" passes
+    libcosim's step times and sizes, "ecos" Ecos's (t_k+1 = t_k + Ts
+    accumulated in double, h = Ts); Ecos's fixed-step algorithm is the same
+    Jacobi scheme."""
+    exp = experiment_of(scenario, rig, controller, friction, duration)
+    loop = M.FmuLoop(exp, fmu_dir)
+    try:
+        tu, pu, cu = loop.traj, loop.plant, loop.ctrl
+        ins, outs = M.CONTROLLER_IO[exp.controller_fmu]
+        t_names = list(M.TRAJ_OUTPUTS)
+        p_names = list(M.PLANT_OUTPUTS)
+        t_vr = [tu.var(n).valueReference for n in t_names]
+        p_vr = [pu.var(n).valueReference for n in p_names]
+        c_vr = [cu.var(n).valueReference for n in outs]
+        ci_vr = [cu.var(n).valueReference for n in ins]
+        u_vr = [pu.var("u").valueReference]
+        src = {**{n: ("t", i) for i, n in enumerate(t_names)},
+               **{n: ("p", i) for i, n in enumerate(p_names)}}
+        n = exp.n
+        times, steps = _clock(n, exp.Ts, clock)
+        T = np.zeros((n, len(t_names)))
+        P = np.zeros((n, len(p_names)))
+        C = np.zeros((n, len(outs)))
+        # after initialisation: outputs read, one transfer
+        tv = tu.fmu.getReal(t_vr)
+        pv = pu.fmu.getReal(p_vr)
+        cv = cu.fmu.getReal(c_vr)
+        for k, t in enumerate(times):
+            # libcosim's step size: to_double_duration(h, t_k) = t_k+1 - t_k in double
+            Ts = steps[k]
+            T[k], P[k] = tv, pv
+            ctrl_in = [tv[src[nm][1]] if src[nm][0] == "t" else pv[src[nm][1]] for nm in ins]
+            u_in = [cv[0]]
+            # "parallel" step: every FMU sees only the values transferred before it
+            cu.fmu.setReal(ci_vr, ctrl_in)
+            cu.fmu.doStep(t, Ts)
+            cv = cu.fmu.getReal(c_vr)
+            C[k] = cv
+            if k == n - 1:
+                break
+            pu.fmu.setReal(u_vr, u_in)
+            pu.fmu.doStep(t, Ts)
+            pv = pu.fmu.getReal(p_vr)
+            tu.fmu.doStep(t, Ts)
+            tv = tu.fmu.getReal(t_vr)
+    except Exception as exc:
+        if isinstance(exc, BenchError):
+            raise
+        raise BenchError(f"Jacobi run through fmpy failed: {exc}") from None
+    finally:
+        loop.close()
+    cols = exp.columns()
+    data = np.zeros((n, len(cols)))
+    for j, c in enumerate(cols):
+        if c == "time":
+            data[:, j] = times
+        elif c in t_names:
+            data[:, j] = T[:, t_names.index(c)]
+        elif c in p_names:
+            data[:, j] = P[:, p_names.index(c)]
+        else:
+            data[:, j] = C[:, list(outs).index(c)]
+    meta = dict(exp.describe(), runner=f"FMUs through fmpy, Jacobi ({clock} clock)",
+                master=JACOBI_SCHEME)
+    return M.Record(cols, data, meta)
+
+
+def _extract_ssp(path, into):
+    with zipfile.ZipFile(path) as z:
+        z.extractall(into)
+    return Path(into)
+
+
+def run_libcosim(ssp, n=None):
+    """Run an SSP file in libcosim (libcosimpy) and record every output of
+    every component at every step.  Returns ({component: {variable: array}},
+    times); row k is the state after initialisation (k = 0) or after k steps,
+    except that the outputs of a doStep at t_k are filed in row k (see
+    :func:`libcosim_record`).  ``n``: number of samples (default from the
+    DefaultExperiment's stop time)."""
+    from libcosimpy.CosimEnums import CosimVariableCausality, CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.WARNING)
+    ssp = Path(ssp).resolve()
+    with tempfile.TemporaryDirectory(prefix="ssp_libcosim_") as tmp:
+        d = _extract_ssp(ssp, tmp)
+        ssd = ET.parse(d / "SystemStructure.ssd").getroot()
+        de = ssd.find(_q("ssd", "DefaultExperiment"))
+        step = float(de.find(".//" + _q("osp", "FixedStepAlgorithm")).get("baseStepSize"))
+        if n is None:
+            n = int(round(float(de.get("stopTime")) / step)) + 1
+        ex = CosimExecution.from_ssp_file(str(ssp))
+        obs = CosimObserver.create_time_series(buffer_size=n + 10)
+        ex.add_observer(obs)
+        slaves = {}
+        for info in ex.slave_infos():
+            name = info.name.decode() if isinstance(info.name, bytes) else info.name
+            idx = info.index
+            outs = {}
+            for v in ex.slave_variables(idx):
+                vname = v.name.decode() if isinstance(v.name, bytes) else v.name
+                if v.causality == CosimVariableCausality.OUTPUT.value and v.type == CosimVariableType.REAL.value:
+                    outs[vname] = v.reference
+                    obs.start_time_series(idx, v.reference, CosimVariableType.REAL)
+            slaves[name] = (idx, outs)
+        ok = ex.step(n)  # n steps: the controller's outputs of row n-1 too
+        if ok is False:
+            raise BenchError(f"{ssp}: libcosim failed to step ({ex.status()})")
+        result, steps, times = {}, None, None
+        for name, (idx, outs) in slaves.items():
+            result[name] = {}
+            for vname, vr in outs.items():
+                vals, st, tt = _real_samples(obs, idx, vr, n + 1)
+                result[name][vname] = vals
+                if steps is None:
+                    steps, times = st, tt
+        del ex
+    return result, steps, times
+
+
+def _real_samples(obs, slave, vr, count):
+    """(values, step numbers, times in s) of a time series observer, from step 0.
+
+    (libcosimpy 0.0.6's time_series_real_samples trims its result by counting
+    zero step numbers, which drops one sample when step 0 is among them; this
+    calls libcosimc directly and keeps the count it returns.)"""
+    from ctypes import POINTER, c_double, c_int, c_int64, c_size_t, c_uint32
+    from libcosimpy._internal import libcosimc, wrap_function
+    from libcosimpy.CosimObserver import CosimObserver
+    f = wrap_function(lib=libcosimc(), funcname="cosim_observer_slave_get_real_samples",
+                      argtypes=[POINTER(CosimObserver), c_int, c_uint32, c_int64, c_size_t,
+                                c_double * count, c_int64 * count, c_int64 * count],
+                      restype=c_int64)
+    vals, steps, tps = (c_double * count)(), (c_int64 * count)(), (c_int64 * count)()
+    got = f(obs._CosimObserver__ptr, slave, vr, 0, count, vals, steps, tps)
+    if got < 0:
+        raise BenchError(f"libcosim: no samples of variable {vr} of slave {slave}")
+    return (np.array(vals[:got]), np.array(steps[:got]), np.array(tps[:got]) / 1e9)
+
+
+def libcosim_record(ssp, exp):
+    """A :class:`bench.master.Record` (the layout of :func:`run_jacobi`) from a
+    libcosim run of the SSP written for ``exp``.
+
+    libcosim's observer samples every output after initialisation (step 0,
+    t_0) and after every step k (t_k+1).  Row k takes the plant's and the
+    trajectory's outputs observed at t_k and the controller's outputs
+    observed after its doStep at t_k (observed at t_k+1)."""
+    res, steps, times = run_libcosim(ssp, exp.n)
+    n = exp.n
+    if steps is None or len(steps) < n + 1:
+        raise BenchError(f"libcosim recorded {0 if steps is None else len(steps)} samples, "
+                         f"expected {n + 1}")
+    ins, outs = M.CONTROLLER_IO[exp.controller_fmu]
+    cols = exp.columns()
+    data = np.full((n, len(cols)), math.nan)
+    for j, c in enumerate(cols):
+        if c == "time":
+            data[:, j] = step_times(n, int(round(exp.Ts * 1e9)))
+        elif c in M.TRAJ_OUTPUTS:
+            data[:, j] = res["Trajectory"][c][:n]
+        elif c in M.PLANT_OUTPUTS:
+            data[:, j] = res["HydraulicPlant"][c][:n]
+        else:
+            data[:, j] = res[exp.controller_fmu][c][1:n + 1]
+    meta = dict(exp.describe(), runner="libcosim (libcosimpy), SSP", master=JACOBI_SCHEME,
+                observed_times=[float(times[0]), float(times[-1])])
+    return M.Record(cols, data, meta)
+
+
+def ecos_record(ssp, exp):
+    """A :class:`bench.master.Record` (the layout of :func:`run_jacobi`) from an
+    Ecos (ecospy) run of the SSP written for ``exp``: init with the parameter
+    set :data:`PARAMETER_SET`, then n single steps, reading every output
+    after each (the controller's outputs of the step at t_k go to row k)."""
+    from ecospy.EcosSimulation import EcosSimulation
+
+    n = exp.n
+    ins, outs = M.CONTROLLER_IO[exp.controller_fmu]
+    cols = exp.columns()
+    owner = {c: ("Trajectory" if c in M.TRAJ_OUTPUTS else "HydraulicPlant" if c in M.PLANT_OUTPUTS
+                 else exp.controller_fmu) for c in cols if c != "time"}
+    data = np.full((n, len(cols)), math.nan)
+    sim = EcosSimulation(step_size=exp.Ts, ssp_path=str(Path(ssp).resolve()))
+    try:
+        if not sim.init(0.0, PARAMETER_SET):
+            raise BenchError(f"{ssp}: Ecos failed to initialise")
+        times = []
+        t = 0.0
+        for k in range(n + 1):
+            for j, c in enumerate(cols):
+                if c == "time":
+                    continue
+                if owner[c] == exp.controller_fmu:
+                    if k > 0:
+                        data[k - 1, j] = sim.get_real(f"{owner[c]}::{c}")
+                elif k < n:
+                    data[k, j] = sim.get_real(f"{owner[c]}::{c}")
+            if k < n:
+                times.append(t)
+                t = sim.step(1)
+        data[:, cols.index("time")] = times
+        sim.terminate()
+    finally:
+        sim.free()
+    meta = dict(exp.describe(), runner="Ecos (ecospy), SSP", master=JACOBI_SCHEME)
+    return M.Record(cols, data, meta)
+
+
+def relative_difference(a, b, columns=None, rows=None):
+    """{column: max |a - b| / max(|a|, |b|)} (bench.master.compare) over ``rows``."""
+    if rows is not None:
+        a = M.Record(a.columns, a.data[rows], a.meta)
+        b = M.Record(b.columns, b.data[rows], b.meta)
+    return M.compare(a, b, columns)
+
+
+def trace_of(record):
+    """{name: array} with time and the stored reference variables (for bench.tube)."""
+    return {"time": np.asarray(record["time"]),
+            **{v: np.asarray(record[v]) for v in ("x", "v", "p1", "p2", "F", "u")}}
+
+
+def copy_fmus_into(ssp, directory):
+    """Extract the FMUs of an SSP into ``directory`` (for tools reading FMUs)."""
+    directory = Path(directory)
+    with zipfile.ZipFile(ssp) as z:
+        for name in z.namelist():
+            if name.startswith("resources/") and name.endswith(".fmu"):
+                with z.open(name) as src, open(directory / Path(name).name, "wb") as dst:
+                    shutil.copyfileobj(src, dst)
+    return directory
+
+
+# --------------------------------------------------------------------------- reference
+def jacobi_reference(scenario, controller=None, rig=None, rtol=None, atol=None):
+    """The reference solution of the loop in libcosim's Jacobi scheme: the
+    bench's reference solver (:func:`bench.reference.integrate_period`,
+    Radau with event location, the tolerances of bench/references) with the
+    plant stepping [t_k, t_k+1) on u_{k-1} (u_{-1} = 0).  Returns
+    ``{name: array}`` with time, x, v, p1, p2, F, u (row k: samples at t_k, u_k).
+
+    The stored references (bench/references) are of the Gauss-Seidel scheme,
+    in which u_k acts at once; they do not hold a Jacobi trace (the extra
+    sample of delay changes the loop by far more than the tube: docs/TOOLS.md).
+    """
+    from hydroservo.controller import N_CSTATE, control
+    from hydroservo.parameters import A1, A2
+    from hydroservo.trajectory import evaluate
+
+    from . import reference as R
+    exp = experiment_of(scenario, rig, controller)
+    P, Pc, Pt = exp.P, exp.Pc, exp.Pt
+    rtol = R.RTOL if rtol is None else rtol
+    atol = R.ATOL if atol is None else atol
+    y = np.array(exp.y0, float)
+    mode = M.initial_mode(exp)
+    cs = np.zeros(N_CSTATE)
+    ref = np.zeros(7)
+    n, Ts = exp.n, exp.Ts
+    out = {k: np.zeros(n) for k in ("time", "x", "v", "p1", "p2", "F", "u")}
+    u_prev = 0.0
+    for k in range(n):
+        t = k * Ts
+        evaluate(t, Pt, ref)
+        u = control(y[0], y[2], y[3], ref, Pc, cs)
+        out["time"][k] = t
+        out["x"][k], out["v"][k], out["p1"][k], out["p2"][k] = y[0], y[1], y[2], y[3]
+        out["F"][k] = P[A1] * y[2] - P[A2] * y[3]
+        out["u"][k] = u
+        if k + 1 < n:
+            y, mode = R.integrate_period(y, mode, u_prev, P, t, (k + 1) * Ts, rtol, atol)
+        u_prev = u
+    return out
+
+
+def tube_check(trace, ref_trace, name="jacobi"):
+    """csv-compare tube checks (bench.tube.compare_traces) of a trace against a
+    reference given as ``{name: array}``: list of TubeResult."""
+    from . import tube
+    return tube.compare_traces(ref_trace, trace, ("x", "v", "p1", "p2", "F", "u"))

@@ -1,0 +1,198 @@
+"""SSP export (bench/ssp.py, python -m bench ssp) and the SSP run in libcosim and Ecos.
+
+The SSP of a scenario must hold exactly the parameter values bench.master
+sets, in the subset fmpy, libcosim and Ecos accept; libcosim (libcosimpy)
+and Ecos (ecospy) run it in their Jacobi scheme, which the bench reproduces
+through fmpy (bench.ssp.run_jacobi): the traces must agree within 1e-9
+relative (they agree bit for bit) and lie inside the csv-compare tube of the
+reference solution of the same (Jacobi) loop.
+"""
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+
+from bench import master as M
+from bench import ssp
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = "force_sine_20hz"          # 0.5 s, force law
+SCENARIO_POS = "step_rise_0.15s"      # run with the P law (LinearController)
+COLS = ("x", "v", "p1", "p2", "F", "u", "x_ref", "F_ref", "v_est")
+REL = 1e-9
+
+
+def _has(module):
+    try:
+        __import__(module)
+        return True
+    except Exception as exc:  # ecospy raises OSError without libtbb12
+        _has.why[module] = f"{type(exc).__name__}: {exc}"
+        return False
+
+
+_has.why = {}
+HAVE_LIBCOSIM = _has("libcosimpy.CosimExecution")
+HAVE_ECOS = _has("ecospy.EcosSimulation")
+needs_libcosim = pytest.mark.skipif(
+    not HAVE_LIBCOSIM, reason=f"libcosimpy not installed (pip install '.[tools]'): "
+                              f"{_has.why.get('libcosimpy.CosimExecution')}")
+needs_ecos = pytest.mark.skipif(
+    not HAVE_ECOS, reason=f"ecospy not usable (pip install ecospy; Debian libtbb12, "
+                          f".ci/install-tools.sh): {_has.why.get('ecospy.EcosSimulation')}")
+
+
+@pytest.fixture(scope="module")
+def fmu_dir():
+    return M.ensure_fmus(log=lambda *_: None)
+
+
+@pytest.fixture(scope="module")
+def system(tmp_path_factory, fmu_dir):
+    path, exp = ssp.write_ssp(SCENARIO, tmp_path_factory.mktemp("ssp") / "fs.ssp")
+    return path, exp
+
+
+def _ns(tag):
+    p, t = tag.split(":")
+    return f"{{{ssp.NS[p]}}}{t}"
+
+
+def _ssd(path):
+    with zipfile.ZipFile(path) as z:
+        return ET.fromstring(z.read("SystemStructure.ssd")), z.namelist()
+
+
+def test_archive_layout_and_subset(system):
+    path, exp = system
+    root, names = _ssd(path)
+    assert root.tag == _ns("ssd:SystemStructureDescription") and root.get("version") == "1.0"
+    systems = root.findall(_ns("ssd:System"))
+    assert len(systems) == 1
+    sysel = systems[0]
+    # flat: only Components, no nested systems, no system connectors
+    elements = list(sysel.find(_ns("ssd:Elements")))
+    assert [e.tag for e in elements] == [_ns("ssd:Component")] * 3
+    assert sysel.find(_ns("ssd:Connectors")) is None
+    comps = {e.get("name"): e for e in elements}
+    assert set(comps) == {"Trajectory", "NonlinearController", "HydraulicPlant"}
+    for name, e in comps.items():
+        assert e.get("source") == f"resources/{name}.fmu"
+        assert e.get("source") in names
+    conns = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"),
+              c.get("endConnector")) for c in sysel.find(_ns("ssd:Connections"))]
+    assert all(a in comps and b in comps for a, _, b, _ in conns)
+    # every input of every FMU is connected (fmpy rejects unconnected inputs)
+    from fmpy import read_model_description
+    with zipfile.ZipFile(path) as z:
+        for name in comps:
+            tmp = Path(path).with_name(f"{name}.fmu")
+            tmp.write_bytes(z.read(f"resources/{name}.fmu"))
+            md = read_model_description(str(tmp), validate=False)
+            inputs = {v.name for v in md.modelVariables if v.causality == "input"}
+            assert inputs == {bc for _, _, b, bc in conns if b == name}, name
+    assert ("NonlinearController", "u", "HydraulicPlant", "u") in conns
+    de = root.find(_ns("ssd:DefaultExperiment"))
+    fsa = de.find(".//" + _ns("osp:FixedStepAlgorithm"))
+    assert fsa.get("baseStepSize") == "0.002"
+    assert float(de.get("stopTime")) == pytest.approx(0.5)
+
+
+def test_parameter_values_are_the_masters(system):
+    """Exactly the values bench.master sets (same mapping functions), bit for bit."""
+    path, exp = system
+    root, _ = _ssd(path)
+    expected = {"Trajectory": M.trajectory_parameters(exp),
+                "NonlinearController": M.controller_parameters(exp),
+                "HydraulicPlant": M.plant_parameters(exp)}
+    for comp in root.iter(_ns("ssd:Component")):
+        psets = comp.findall(".//" + _ns("ssv:ParameterSet"))
+        assert len(psets) == 1 and psets[0].get("name") == ssp.PARAMETER_SET
+        got = {}
+        for p in psets[0].iter(_ns("ssv:Parameter")):
+            (val,) = list(p)
+            if val.tag == _ns("ssv:Integer"):
+                got[p.get("name")] = int(val.get("value"))
+            else:
+                assert val.tag == _ns("ssv:Real")
+                got[p.get("name")] = float(val.get("value"))
+        want = expected[comp.get("name")]
+        assert set(got) == set(want)
+        for k, v in want.items():
+            assert got[k] == v and type(got[k]) is (int if isinstance(v, int) else float), k
+
+
+def test_fmpy_reads_the_ssd_with_schema_validation(system):
+    from fmpy.ssp.ssd import read_ssd
+    ssd = read_ssd(str(system[0]), validate=True)
+    assert [c.name for c in ssd.system.elements] == ["Trajectory", "NonlinearController",
+                                                     "HydraulicPlant"]
+    assert len(ssd.system.connections) == 10
+
+
+def test_jacobi_differs_from_gauss_seidel(system, fmu_dir):
+    """The scheme matters: the extra sample of delay changes the force loop."""
+    _, exp = system
+    d = ssp.relative_difference(ssp.run_jacobi(exp), M.run_fmus(exp), ("u", "F"))
+    assert d["u"] > 1e-3 and d["F"] > 1e-3
+
+
+@needs_libcosim
+def test_libcosim_runs_the_ssp_like_fmpy_jacobi_and_in_tube(system, fmu_dir):
+    path, exp = system
+    lc = ssp.libcosim_record(path, exp)
+    jac = ssp.run_jacobi(exp)
+    assert lc.columns == jac.columns and len(lc) == exp.n
+    assert np.all(np.isfinite(lc.data))
+    d = ssp.relative_difference(lc, jac, COLS)
+    assert max(d.values()) <= REL, d
+    # the parameters reached the FMUs: the reference is the 350 N, 20 Hz sine
+    assert np.max(np.abs(lc["F_ref"])) == pytest.approx(350.0, rel=1e-2)
+    # inside the tube of the reference solution of the same (Jacobi) loop
+    ref = ssp.jacobi_reference(exp)
+    bad = [r for r in ssp.tube_check(ssp.trace_of(lc), ref) if not r.passed]
+    assert not bad, [(r.variable, r.max_excursion, r.half_width) for r in bad]
+
+
+@needs_libcosim
+def test_libcosim_linear_controller(tmp_path, fmu_dir):
+    path, exp = ssp.write_ssp(SCENARIO_POS, tmp_path / "p.ssp", controller="p", duration=0.4)
+    assert exp.controller_fmu == "LinearController"
+    lc = ssp.libcosim_record(path, exp)
+    d = ssp.relative_difference(lc, ssp.run_jacobi(exp), ("x", "v", "p1", "p2", "F", "u"))
+    assert max(d.values()) <= REL, d
+
+
+@needs_ecos
+def test_ecos_runs_the_ssp_like_fmpy_jacobi(system, fmu_dir):
+    path, exp = system
+    ec = ssp.ecos_record(path, exp)
+    assert np.all(np.isfinite(ec.data))
+    d = ssp.relative_difference(ec, ssp.run_jacobi(exp, clock="ecos"), COLS)
+    assert max(d.values()) <= REL, d
+    # and with libcosim's clock (t_k = k*h in ns, h_k = t_k+1 - t_k) to rounding
+    d2 = ssp.relative_difference(ec, ssp.run_jacobi(exp), COLS)
+    assert max(d2.values()) <= 1e-9, d2
+
+
+def test_cli_writes_the_ssp(tmp_path, fmu_dir):
+    out = tmp_path / "sub" / "sys.ssp"
+    proc = subprocess.run([sys.executable, "-m", "bench", "ssp", SCENARIO, "--out", str(out),
+                           "--duration", "0.1"], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "SSP:" in proc.stdout
+    root, names = _ssd(out)
+    assert sorted(names) == ["SystemStructure.ssd", "resources/HydraulicPlant.fmu",
+                             "resources/NonlinearController.fmu", "resources/Trajectory.fmu"]
+    de = root.find(_ns("ssd:DefaultExperiment"))
+    assert float(de.get("stopTime")) == pytest.approx(0.1)
+
+
+def test_cli_unknown_scenario(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "bench", "ssp", "no_such", "--out",
+                           str(tmp_path / "x.ssp")], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2 and "unknown scenario" in proc.stderr
