@@ -68,6 +68,11 @@ class Candidate:
     grid: tuple = ()       # start points for the effect parameters (tuples of values)
     n_sub: int = 5         # RK4 sub-steps per sample for the replay (errors < 2 um, 2 kPa)
     delays: tuple = (0,)   # command delays (samples) to try
+    effect: str = ""       # the effect class it stands for (default: its name)
+
+    @property
+    def effect_class(self):
+        return self.effect or self.name
 
     def names(self, recal):
         return [f.name for f in recal] + [f.name for f in self.free]
@@ -90,6 +95,10 @@ def _set(P, recal_values, effect, values):
     elif effect == "stiction":
         rp, rn, vs = values
         P[prm.FS_POS], P[prm.FS_NEG], P[prm.V_STRIBECK] = rp * fcp, rn * fcn, vs
+    elif effect == "stiction_smooth":
+        rp, rn, vs, vsm = values
+        P[prm.FS_POS], P[prm.FS_NEG], P[prm.V_STRIBECK] = rp * fcp, rn * fcn, vs
+        P[prm.V_SMOOTH] = vsm
     elif effect == "leakage":
         P[prm.LEAK_C] = values[0]
     elif effect == "valve_deadband":
@@ -130,6 +139,14 @@ EFFECT_CANDIDATES = (
         Free("ratio_neg", "1", 1.0, 4.0, 1.5),
         Free("v_s", "m/s", 0.001, 0.08, 0.01, log=True)),
         grid=((1.5, 1.5, 0.005), (2.0, 2.0, 0.01), (2.5, 2.5, 0.02))),
+    Candidate("stiction_smooth", "low-speed friction above Coulomb that does not stick "
+              "(sign smoothed over v_smooth), by direction", (
+        Free("ratio_pos", "1", 1.0, 4.0, 1.5),
+        Free("ratio_neg", "1", 1.0, 4.0, 1.5),
+        Free("v_s", "m/s", 0.001, 0.08, 0.01, log=True),
+        Free("v_smooth", "m/s", 2e-4, 0.02, 0.002, log=True)),
+        grid=((1.0, 1.0, 0.01, 0.001), (1.5, 1.5, 0.01, 0.001), (2.0, 1.5, 0.01, 0.003),
+              (1.5, 1.5, 0.02, 0.0005)), effect="stiction"),
     Candidate("leakage", "internal leakage across the piston", (
         Free("C", "m3/(s.Pa)", 1e-15, 3e-11, 1e-13, log=True),),
         grid=((1e-14,), (3e-13,), (2e-12,))),
@@ -147,4 +164,4 @@ EFFECT_CANDIDATES = (
     Candidate("sensor_delay", "measurements late by whole samples", (), delays=(1, 2, 3, 4)),
 )
 
-ALL_EFFECTS = ("none", "parameter_error") + tuple(c.name for c in EFFECT_CANDIDATES)
+ALL_EFFECTS = ("none", "parameter_error") + tuple(dict.fromkeys(c.effect_class for c in EFFECT_CANDIDATES))

@@ -7,6 +7,10 @@ top of its own recalibration), all as excess over the noise floor.
 
 - An effect is named when the best one improves the held-out excess gap of
   the recalibrated model by at least ``EFFECT_GAIN`` (relative).
+- Otherwise ``stiction`` when the recalibration had to move a Coulomb level
+  by more than ``FRICTION_DEVIATION``: the rig's friction is not the nominal
+  Coulomb friction, yet no Stribeck form fits it (the Coulomb level absorbs
+  Stribeck friction, diagnosis.md); named with parameter_error as ambiguous.
 - Otherwise ``parameter_error`` when the recalibration moved a valve
   coefficient or the bulk modulus by more than ``PARAM_DEVIATION`` and
   removed at least ``PARAM_GAIN`` of the nominal model's held-out gap.
@@ -23,6 +27,7 @@ ambiguous with it, with the reason the data cannot separate them.
 import numpy as np
 
 EFFECT_GAIN = 0.15
+FRICTION_DEVIATION = 0.25
 PARAM_DEVIATION = 0.06
 PARAM_GAIN = 0.3
 NONE_EXCESS = 1.5
@@ -57,11 +62,13 @@ def reason(a, b, u_hf_share=None):
     return text
 
 
-def decide(g_nom, g_rec, effect_gaps, recal_deviation, g_floor, u_hf_share=None):
+def decide(g_nom, g_rec, effect_gaps, recal_deviation, g_floor, u_hf_share=None,
+           friction_deviation=0.0):
     """The verdict: (effect, confidence, ambiguous_with, reasons).
 
     ``effect_gaps``: {effect: held-out excess gap}; gaps are excess over the floor.
-    ``recal_deviation``: largest |log(value/nominal)| of c1..c4 and beta.
+    ``recal_deviation``: largest |log(value/nominal)| of c1..c4, beta and ps;
+    ``friction_deviation``: that of the Coulomb levels.
     """
     gains = {e: 1.0 - g / g_rec if g_rec > 0 else 0.0 for e, g in effect_gaps.items()}
     ranked = sorted(gains, key=lambda e: -gains[e])
@@ -77,6 +84,15 @@ def decide(g_nom, g_rec, effect_gaps, recal_deviation, g_floor, u_hf_share=None)
         ambiguous = [e for e in ranked[1:] if gains[e] >= max(EFFECT_GAIN, AMBIGUITY * gains[best])]
         notes.append(f"{best} removes {100 * gains[best]:.0f} % of the recalibrated model's "
                      f"held-out excess gap (threshold {100 * EFFECT_GAIN:.0f} %)")
+    elif friction_deviation >= FRICTION_DEVIATION and param_gain >= PARAM_GAIN:
+        effect = "stiction"
+        confidence = 0.5 * min(1.0, friction_deviation / (2 * FRICTION_DEVIATION)) + 0.25
+        ambiguous = ["parameter_error"]
+        gains.setdefault("parameter_error", param_gain)
+        notes.append(f"the recalibration moves a Coulomb level by {100 * (np.exp(friction_deviation) - 1):.0f} % "
+                     f"(threshold {100 * FRICTION_DEVIATION:.0f} %) and removes {100 * param_gain:.0f} % of "
+                     f"the nominal model's held-out excess gap: the friction is not the nominal Coulomb "
+                     f"friction, though no Stribeck candidate adds {100 * EFFECT_GAIN:.0f} %")
     elif recal_deviation >= PARAM_DEVIATION and param_gain >= PARAM_GAIN:
         effect = "parameter_error"
         confidence = min(1.0, 0.5 * recal_deviation / PARAM_DEVIATION) * 0.5 + 0.5 * min(1.0, param_gain)

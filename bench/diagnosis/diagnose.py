@@ -94,15 +94,29 @@ def diagnose(traces, rig=None, progress=None):
 
     idx = [names.index(n) for n in C.DEVIATION_PARAMETERS]
     dev = float(np.max(np.abs(np.log(recal_fit.values[idx] / nominal_values[idx]))))
-    effect_gaps = {n: ex(held[n][1]) for n in fits if n != "parameter_error"}
+    # per effect class, its best candidate (on the training data: held-out data only judge)
+    klass = {c.name: c.effect_class for c in C.EFFECT_CANDIDATES}
+    best_of = {}
+    for n, f in fits.items():
+        if n == "parameter_error":
+            continue
+        k = klass[n]
+        if k not in best_of or f.train_gap < fits[best_of[k]].train_gap:
+            best_of[k] = n
+    effect_gaps = {k: ex(held[n][1]) for k, n in best_of.items()}
     u_all = np.concatenate([t.u for t in traces])
     spec = np.abs(np.fft.rfft(u_all - u_all.mean())) ** 2
     fq = np.fft.rfftfreq(u_all.size, 1.0 / traces[0].rate)
     u_hf = float(spec[fq > 50.0].sum() / max(spec.sum(), 1e-300))
+    ifr = [names.index("coulomb_pos"), names.index("coulomb_neg")]
+    fdev = float(np.max(np.abs(np.log(np.maximum(recal_fit.values[ifr], 1e-9)
+                                      / np.maximum(nominal_values[ifr], 1e-9)))))
     effect, confidence, ambiguous, notes, gains, param_gain = decision.decide(
-        ex(g_nom), ex(held["parameter_error"][1]), effect_gaps, dev, g_floor, u_hf)
+        ex(g_nom), ex(held["parameter_error"][1]), effect_gaps, dev, g_floor, u_hf, fdev)
 
-    chosen = "parameter_error" if effect in ("none", "parameter_error", "unexplained") else effect
+    chosen = best_of.get(effect, "parameter_error") if effect not in ("none", "unexplained") else "parameter_error"
+    if effect == "stiction" and ex(held[best_of["stiction"]][1]) > ex(held["parameter_error"][1]):
+        chosen = "parameter_error"  # named from the friction level: the recalibrated model is the better fit
     r_after, g_after = held[chosen]
     masks = analysis.regime_masks(split.held, rig["stroke"], rig["u_max"])
     Ts = split.held.Ts
@@ -132,11 +146,14 @@ def diagnose(traces, rig=None, progress=None):
     ranking = []
     for name, f in fits.items():
         g = held[name][1]
-        free = tuple(recal) + tuple(next((c.free for c in C.EFFECT_CANDIDATES if c.name == name), ()))
+        cand = next((c for c in C.EFFECT_CANDIDATES if c.name == name), None)
+        free = tuple(recal) + (tuple(cand.free) if cand else ())
+        cls = cand.effect_class if cand else "parameter_error"
         params = f.params(free)
         if name == "sensor_delay":
             params["samples"] = float(f.delay)
-        gain = gains.get(name, param_gain if name == "parameter_error" else 0.0)
+        gain = (param_gain if name == "parameter_error"
+                else 1.0 - ex(g) / ex(held["parameter_error"][1]) if ex(held["parameter_error"][1]) > 0 else 0.0)
         if name == "parameter_error":
             evidence = (f"re-identified parameters move up to {100 * (math.exp(dev) - 1):.1f} %; "
                         f"held-out excess gap {ex(g_nom):.3f} -> {ex(g):.3f}")
@@ -144,7 +161,7 @@ def diagnose(traces, rig=None, progress=None):
             evidence = (f"held-out excess gap {ex(held['parameter_error'][1]):.3f} (recalibrated) -> "
                         f"{ex(g):.3f}: {'improves' if gain > 0 else 'worsens'} it by "
                         f"{100 * abs(gain):.0f} %; training gap {f.train_gap:.3f}")
-        ranking.append({"effect": name, "parameters": params,
+        ranking.append({"effect": cls, "candidate": name, "parameters": params,
                         "held_out_gap": g, "held_out_excess": ex(g),
                         "shrink": shrink(ex(g_nom), ex(g)),
                         "improvement_over_recalibrated": float(gain),

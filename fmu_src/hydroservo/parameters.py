@@ -58,7 +58,8 @@ AIR_FRAC = 34
 AIR_KAPPA = 35
 P_ATM = 36
 DROOP = 37
-N_PLANT = 38
+V_SMOOTH = 38
+N_PLANT = 39
 
 #: Number of lumped segments per hydraulic line (line-dynamics effect).
 LINE_SEGMENTS = 4
@@ -102,6 +103,7 @@ PLANT_PARAMETERS = (
     Parameter("air_kappa", "1", "polytropic exponent of the entrained air", 1.0, 1.4),
     Parameter("p_atm", "Pa", "atmospheric pressure (absolute) for the air model", 5e4, 2e5),
     Parameter("supply_droop", "1", "fractional supply pressure drop at rated flow c*u_max*sqrt(ps)", 0.0, 0.5),
+    Parameter("v_smooth", "m/s", "friction without sticking: sign(v) smoothed as tanh(v/v_smooth) (0: Karnopp sticking)", 0.0, 0.1),
 )
 assert len(PLANT_PARAMETERS) == N_PLANT
 
@@ -117,6 +119,7 @@ EFFECTS_OFF = {
     "line_L1": 0.0, "line_R1": 0.0, "line_L2": 0.0, "line_R2": 0.0,
     "v_stribeck": 0.0, "leak_C": 0.0, "u_overlap": 0.0,
     "air_frac": 0.0, "air_kappa": 1.4, "p_atm": 1.01325e5, "supply_droop": 0.0,
+    "v_smooth": 0.0,
 }
 
 

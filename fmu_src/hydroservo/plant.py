@@ -34,7 +34,7 @@ from .jit import kernel, parallel_kernel, prange
 from .line import derive_line_parameters, line_rates
 from .parameters import (A1, A2, LEAK_C, LINE_F, LINE_SEGMENTS, MASS,
                          PLANT_PARAMETERS, PR, PS, P_FLOOR, SPOOL_FN, STROKE,
-                         U_MAX, U_OVERLAP)
+                         U_MAX, U_OVERLAP, V_SMOOTH)
 from .valve import flows, overlap, spool_rates
 
 X, V, P1, P2, XS, VS = 0, 1, 2, 3, 4, 5
@@ -169,7 +169,9 @@ def substep(y, mode, u, P, h, w, ynew):
         if mode != 0:
             theta = 2.0
             bound = -1.0
-            if mode * ynew[V] < 0.0:
+            if mode * ynew[V] < 0.0 and P[V_SMOOTH] > 0.0:
+                mode = -mode  # smooth friction: the velocity passes through zero
+            elif mode * ynew[V] < 0.0:
                 if y[V] == 0.0:
                     # released but pushed straight back: at rest again
                     x_rest = y[X]
