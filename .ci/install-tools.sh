@@ -26,8 +26,9 @@ else
 fi
 
 PY="${PYTHON:-python}"
-"$PY" -m pip install -q -e '.[tools]' \
-    || "$PY" -m pip install -q libcosimpy ecospy fmu-manipulation-toolbox pythonfmu3 \
+# the `tools` extra of pyproject.toml, by name (no reinstall of the project)
+"$PY" -m pip install -q "libcosimpy>=0.0.6" "ecospy>=0.7.2" "fmu-manipulation-toolbox>=2.0" \
+    "pythonfmu3==0.3.4" \
     || echo "install-tools: pip could not install the tools; their tests will skip"
 "$PY" - <<'PY'
 for mod in ("libcosimpy.CosimExecution", "ecospy.EcosSimulation", "fmu_manipulation_toolbox",
