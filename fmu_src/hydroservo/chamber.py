@@ -45,7 +45,7 @@ def bulk_modulus(p, P):
 
 
 #: width of the cavitation transition above p_floor, Pa
-FLOOR_WIDTH = 2.0e4
+FLOOR_WIDTH = 6.0e4
 
 
 @kernel

@@ -43,7 +43,7 @@ LINE2 = LINE1 + 2 * LINE_SEGMENTS
 N_STATE_MAX = LINE2 + 2 * LINE_SEGMENTS
 
 #: Default largest RK4 sub-step of the nominal model, s (see tests/test_numerics).
-H_NOMINAL = 1.0e-4
+H_NOMINAL = 2.0e-4
 #: Sub-steps per period of the fastest effect mode (spool, line) at least.
 STEPS_PER_FAST_PERIOD = 25
 
