@@ -252,8 +252,10 @@ def _umask():
     return mask
 
 
-def _atomic_write(path, text):
+def atomic_write(path, text):
+    """Write text to path through a temporary file renamed over it (never half-written)."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         os.chmod(tmp, 0o666 & ~_umask())
@@ -306,9 +308,9 @@ def write_trace(path, columns, comments=(), sidecar=None):
     out.extend(row_fmt % tuple(row) for row in table.tolist())
     out.append("")
     path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write(path, "\n".join(out))
+    atomic_write(path, "\n".join(out))
     if sidecar is not None:
-        _atomic_write(sidecar_path(path), json.dumps(sidecar, indent=2, sort_keys=False,
+        atomic_write(sidecar_path(path), json.dumps(sidecar, indent=2, sort_keys=False,
                                                      default=_json_default) + "\n")
     return path
 

@@ -8,9 +8,9 @@ identified rig (layout of nominal.toml) and, when there are constant-command
 traces, the table beside it as RIG.friction.csv (columns v, g), both
 atomically, and prints identified against starting values.
 """
-import os
-import tempfile
 from pathlib import Path
+
+from bench.traces import atomic_write
 
 NAME = "identify"
 HELP = ("identify beta, c1..c4 (open-loop sine sweeps) and the friction table "
@@ -32,28 +32,6 @@ def friction_path(out):
     """RIG.friction.csv beside RIG.toml."""
     out = Path(out)
     return out.with_name(out.stem + ".friction.csv")
-
-
-def atomic_write(path, text):
-    """Write text to path through a temporary file renamed over it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def run(args):
