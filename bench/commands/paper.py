@@ -1,0 +1,44 @@
+"""python -m bench paper: the paper's experiments reproduced, with figures (issue 4).
+
+Runs the experiment catalogue of Sohl & Bobrow (1999) on the nominal model
+(the paper's simulation) and on the rig emulator with a real rig's effects
+and identified controller parameters (the paper's experiments), and writes
+DIR/index.html with the figures, the headline claims beside both measured
+columns, the identification and the differences from the paper.
+"""
+NAME = "paper"
+HELP = ("reproduce the paper's experiments (nominal model and emulated rig) and write "
+        "an HTML report with figures (default out/paper/index.html)")
+
+
+def add_arguments(p):
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output directory (default: out/paper)")
+    p.add_argument("--quick", action="store_true",
+                   help="reduced catalogue: shorter sine runs (a quick look, not the report)")
+    p.add_argument("--seed", type=int, default=1, help="sensor-noise seed of the emulated rig (default 1)")
+    p.add_argument("--effects", default=None, metavar="SPEC",
+                   help="effects of the emulated rig, as for 'run --effects' "
+                        "(NAME[=k=v,...][,NAME...]; default: stiction, valve_dynamics, line_dynamics)")
+    p.add_argument("--fmu-check", action="store_true",
+                   help="also run one scenario through the FMUs (built if missing) and compare")
+
+
+def run(args):
+    from pathlib import Path
+
+    from bench import paper
+    from bench.emulator import parse_effects
+
+    out = Path(args.out) if args.out else paper.DEFAULT_OUT
+    effects = parse_effects(args.effects) if args.effects is not None else None
+    res = paper.run_paper(out, quick=args.quick, seed=args.seed, effects=effects,
+                          fmu_check=args.fmu_check)
+    print("")
+    print("headline claims (paper | nominal model | emulated rig):")
+    for r in res.claims:
+        print(f"  {r['claim']}\n      {r['paper']} | {r['nominal']} | {r['rig']}")
+    print(f"paper: {len(res.figures)} figures, {sum(len(v) for v in res.runs.values())} runs "
+          f"in {res.seconds:.1f} s")
+    print(f"report: {res.index.resolve()}")
+    return 0
