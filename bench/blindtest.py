@@ -191,12 +191,15 @@ def blindtest(per_effect=10, seed=0, out="out/blindtest", workers=2, classes=CLA
             jobs.append((case_id, c, int(seeds[k]), str(out / "cases" / case_id)))
             k += 1
     rows = []
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    stream = open(out / "cases.jsonl", "w", encoding="utf-8")  # each result as it arrives
+    with stream, ProcessPoolExecutor(max_workers=workers) as pool:
         futs = [pool.submit(run_case, *j) for j in jobs]
         bar = tqdm(total=len(futs), desc="blind test", unit="case", disable=not progress)
         for f in as_completed(futs):
             r = f.result()
             rows.append(r)
+            stream.write(json.dumps(r, default=float) + "\n")
+            stream.flush()
             ok = sum(x["predicted"] == x["truth"] for x in rows)
             bar.set_postfix(correct=f"{ok}/{len(rows)}")
             bar.update(1)

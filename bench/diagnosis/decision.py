@@ -6,7 +6,9 @@ g_rec that of the recalibrated nominal model and g_e that of effect e (on
 top of its own recalibration), all as excess over the noise floor.
 
 - An effect is named when the best one improves the held-out excess gap of
-  the recalibrated model by at least ``EFFECT_GAIN`` (relative).
+  the recalibrated model by at least ``EFFECT_GAIN`` (relative) and by at
+  least ``MIN_GAIN_FLOOR`` noise floors (absolute: near the floor a relative
+  gain means nothing).
 - Otherwise ``stiction`` when the recalibration had to move a Coulomb level
   by more than ``FRICTION_DEVIATION``: the rig's friction is not the nominal
   Coulomb friction, yet no Stribeck form fits it (the Coulomb level absorbs
@@ -27,6 +29,7 @@ ambiguous with it, with the reason the data cannot separate them.
 import numpy as np
 
 EFFECT_GAIN = 0.15
+MIN_GAIN_FLOOR = 0.3
 FRICTION_DEVIATION = 0.25
 PARAM_DEVIATION = 0.06
 PARAM_GAIN = 0.3
@@ -75,7 +78,8 @@ def decide(g_nom, g_rec, effect_gaps, recal_deviation, g_floor, u_hf_share=None,
     best = ranked[0] if ranked else None
     param_gain = 1.0 - g_rec / g_nom if g_nom > 0 else 0.0
     notes = []
-    if best is not None and gains[best] >= EFFECT_GAIN:
+    if (best is not None and gains[best] >= EFFECT_GAIN
+            and g_rec - effect_gaps[best] >= MIN_GAIN_FLOOR * g_floor):
         effect = best
         second = gains[ranked[1]] if len(ranked) > 1 else 0.0
         strength = min(1.0, gains[best] / (2.0 * EFFECT_GAIN))
