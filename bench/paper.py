@@ -51,7 +51,6 @@ from pathlib import Path
 
 import numpy as np
 
-from hydroservo import controller as ctl
 from hydroservo import parameters as prm
 from hydroservo.friction import slip_force
 from hydroservo.rig import nominal_rig
@@ -78,6 +77,8 @@ SINE_SETTLE = 0.5
 FORCE_SETTLE = 0.1
 #: Breakpoints of the 75 % table of Figs. 3-4 and of the nominal Coulomb table.
 SIM_TABLE_V = (-0.10, -0.038, -0.012, -0.004, 0.004, 0.012, 0.038, 0.10)
+#: The FMUs the agreement check runs.
+FMU_CHECK_NAMES = ("Trajectory", "HydraulicPlant", "NonlinearController")
 #: Search band of the line-wave peak in the pressure spectrum, Hz.
 WAVE_BAND = (100.0, 249.0)
 #: Prominence (peak over the median within +-30 Hz) of the combined (averaged,
@@ -382,12 +383,14 @@ def _run_item(emu, item, scenario, settings, duration):
 
 
 def run_paper(out=DEFAULT_OUT, quick=False, seed=1, effects=None, figures=True,
-              fmu_check=False, progress=print, rig=None):
+              fmu_check="auto", progress=print, rig=None):
     """Run the catalogue in both columns (and Figs. 3-4), measure, write the report.
 
     ``quick``: shortened sine runs (tests); ``effects``: the rig column's
     effects (default :func:`rig_effects`); ``figures``: write index.html
-    and the PNGs into ``out``; ``progress``: a print-like function or None.
+    and the PNGs into ``out``; ``progress``: a print-like function or None;
+    ``fmu_check``: True (build the FMUs if needed), False, or "auto" (only when
+    the FMUs are built and up to date: the main job never waits for a build).
     """
     say = progress or (lambda *a, **k: None)
     t_start = time.perf_counter()
@@ -401,7 +404,8 @@ def run_paper(out=DEFAULT_OUT, quick=False, seed=1, effects=None, figures=True,
                            seed=seed),
     }
     say(f"paper: identification on the emulated rig ({', '.join(effects) or 'no effects'}; "
-        f"sensors: noise, {int(rig['adc_bits'])}-bit) ...", flush=True)
+        f"sensors: noise, {int(rig['adc_bits'])}-bit; a first run also compiles the kernels) ...",
+        flush=True)
     idn = identify_rig(emus["rig"])  # in full also when quick: a shorter sweep biases beta
     say(f"paper: identification done: {idn.runs} open-loop runs in {idn.seconds:.1f} s; "
         + ", ".join(f"{k} {100 * (idn.identified[k] / idn.true[k] - 1):+.2f}%"
@@ -433,6 +437,11 @@ def run_paper(out=DEFAULT_OUT, quick=False, seed=1, effects=None, figures=True,
     if effects:
         say("paper: each effect alone on force_30hz, sine_11.5hz, path (attribution) ...", flush=True)
         res.attribution = attribution(rig, effects, scs, settings["rig"], quick, seed)
+    if fmu_check == "auto":
+        from bench import master
+        fmu_check = not master.stale_fmus(names=FMU_CHECK_NAMES)
+        if not fmu_check:
+            say("paper: FMU check skipped (FMUs not built or out of date; --fmu-check builds them)")
     if fmu_check:
         res.fmu_check = check_fmus(rig, scs["position_sine_2hz"], say)
     res.waves = {c: waves(res, c) for c in ("nominal", "rig")}
@@ -461,7 +470,8 @@ def check_fmus(rig, scenario, say):
     """One nominal scenario through the FMUs and in process: the largest difference."""
     from bench import master
     try:
-        fmu_dir = master.ensure_fmus(None, log=lambda *a: say("  " + " ".join(map(str, a))))
+        fmu_dir = master.ensure_fmus(None, names=FMU_CHECK_NAMES,
+                                     log=lambda *a: say("  " + " ".join(map(str, a))))
         exp = master.experiment(scenario, rig, "nonlinear", "coulomb")
         t0 = time.perf_counter()
         a = master.run_fmus(exp, fmu_dir=fmu_dir)
@@ -695,7 +705,7 @@ def differences(res):
             if "sine_11.5hz_table" in att:
                 a = att["sine_11.5hz_table"]
                 txt += ("; at 11.5 Hz each effect alone gives amplitude ratios "
-                        + ", ".join(f"{k} {v:.3f}" for k, v in a.items() if k != "_metric"))
+                        + ", ".join(f"{k} {v:.3f}" for k, v in a.items()))
         out.append(txt + ".")
     # friction estimates
     for col in ("rig",):
@@ -730,9 +740,9 @@ def differences(res):
            f"to {reln[30.0]:.1%} on the nominal model; on the rig the force overshoots (amplitude "
            f"ratio {arf[20.0]:.2f} at 20 Hz, {arf[30.0]:.2f} at 30 Hz)")
     if "force_30hz" in att:
-        a = {k: v for k, v in att["force_30hz"].items()}
+        a = dict(att["force_30hz"])
         worst = max(a.items(), key=lambda kv: kv[1])
-        txt += (f"; at 30 Hz each effect alone gives rms errors "
+        txt += ("; at 30 Hz each effect alone gives rms errors "
                 + ", ".join(f"{k} {v:.0f} N" for k, v in a.items())
                 + f", so {worst[0]} is the main cause"
                 + (" - the paper's own explanation (valve dynamics)." if worst[0] == "valve_dynamics"

@@ -15,7 +15,7 @@ from bench.cli import main
 
 @pytest.fixture(scope="module")
 def res():
-    return paper.run_paper(quick=True, figures=False, progress=None)
+    return paper.run_paper(quick=True, figures=False, progress=None, fmu_check=False)
 
 
 def m(res, col, key, name):
@@ -95,7 +95,7 @@ def test_pressure_spectrum_finds_a_synthetic_line_wave():
 
 def test_command_writes_report(tmp_path, capsys):
     out = tmp_path / "paper"
-    assert main(["paper", "--quick", "--out", str(out)]) == 0
+    assert main(["paper", "--quick", "--no-fmu-check", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "report:" in text and str((out / "index.html").resolve()) in text
     assert "[" in text and "/" in text  # progress lines
@@ -107,6 +107,17 @@ def test_command_writes_report(tmp_path, capsys):
                  "fig13_16_19_bandwidth.png", "fig20_23_steps.png", "fig24_26_path.png"):
         assert name in pngs
         assert f"src='{name}'" in page
+
+
+def test_fmu_check_agrees_with_in_process():
+    from bench import master
+    from hydroservo.rig import nominal_rig
+    from bench.scenarios import get_scenario
+    if master.stale_fmus(names=paper.FMU_CHECK_NAMES):
+        pytest.skip("FMUs not built or out of date (python build_fmus.py)")
+    fc = paper.check_fmus(nominal_rig(), get_scenario("position_sine_2hz"), lambda *a, **k: None)
+    assert "error" not in fc, fc
+    assert max(fc["diff"].values()) < 1e-9, fc
 
 
 def test_bad_effects_spec_is_one_line_error(tmp_path, capsys):

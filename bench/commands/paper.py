@@ -20,8 +20,12 @@ def add_arguments(p):
     p.add_argument("--effects", default=None, metavar="SPEC",
                    help="effects of the emulated rig, as for 'run --effects' "
                         "(NAME[=k=v,...][,NAME...]; default: stiction, valve_dynamics, line_dynamics)")
-    p.add_argument("--fmu-check", action="store_true",
-                   help="also run one scenario through the FMUs (built if missing) and compare")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--fmu-check", dest="fmu_check", action="store_const", const=True, default="auto",
+                   help="run one scenario through the FMUs too and compare (builds them if needed; "
+                        "default: only when they are built and up to date)")
+    g.add_argument("--no-fmu-check", dest="fmu_check", action="store_const", const=False,
+                   help="do not run the FMU agreement check")
 
 
 def run(args):
