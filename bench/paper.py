@@ -363,6 +363,7 @@ class PaperResult:
     rate: float = 500.0
     waves: dict = None
     attribution: dict = None
+    p_context: dict = None
     linear_gains: dict = field(default_factory=dict)
 
     def m(self, column, key, name):
@@ -437,6 +438,9 @@ def run_paper(out=DEFAULT_OUT, quick=False, seed=1, effects=None, figures=True,
     if effects:
         say("paper: each effect alone on force_30hz, sine_11.5hz, path (attribution) ...", flush=True)
         res.attribution = attribution(rig, effects, scs, settings["rig"], quick, seed)
+    say("paper: P tuning scan and settling over sensor seeds on the emulated rig ...", flush=True)
+    res.p_context = p_context(res, emus["rig"], scs)
+    res.p_context["ku_nominal"] = tune_p(emus["nominal"])
     if fmu_check == "auto":
         from bench import master
         fmu_check = not master.stale_fmus(names=FMU_CHECK_NAMES)
@@ -558,6 +562,23 @@ def claims(res):
         "about 0.4 s", "{:.3f}", lambda c: settling(res, c, "p"), " s")
     row("settling time, proposed controller (same steps and band)", "about 0.14 s", "{:.3f}",
         lambda c: settling(res, c, "proposed"), " s")
+    pc = res.p_context or {}
+    if "ku" in pc:
+        def kutxt(ku):
+            return ", ".join(f"{_f(ku[x], '{:g}')} at {x:g} m" for x in sorted(ku))
+        rows.append({"claim": "P tuning: smallest kP (1/m) at which a 1 cm step oscillates, along the stroke",
+                     "paper": "oscillates first near the cylinder ends",
+                     "nominal": kutxt(pc["ku_nominal"]), "rig": kutxt(pc["ku"]),
+                     "values": {"nominal": pc["ku_nominal"], "rig": pc["ku"]}})
+        rows.append({"claim": "settling time, P at the Ziegler-Nichols gain 0.5*Ku (rig's Ku)",
+                     "paper": "-", "nominal": "-",
+                     "rig": f"{_f(pc['zn_settling'], '{:.3f}', ' s')} (kP = {_f(pc['zn_kP'], '{:g}')})",
+                     "values": {"rig": pc["zn_settling"]}})
+        rows.append({"claim": "settling time over 5 sensor-noise seeds (P / proposed)", "paper": "-",
+                     "nominal": "-",
+                     "rig": (f"{min(pc['seeds']['p']):.3f}-{max(pc['seeds']['p']):.3f} s / "
+                             f"{min(pc['seeds']['proposed']):.3f}-{max(pc['seeds']['proposed']):.3f} s"),
+                     "values": {"rig": pc["seeds"]}})
     row("peak path error, proposed / P", "10 %", "{:.1%}", lambda c: path_ratio(res, c))
     row("peak path error P / proposed", "-", "{:.3g} mm / {:.3g} mm".format,
         lambda c: None, "")
@@ -679,6 +700,31 @@ def differences(res):
             out.append(f"Peak path error of the proposed controller {where} is {r:.1%} of the P "
                        f"controller's ({1e3 * en:.2f} mm against {1e3 * ep:.1f} mm), against the "
                        f"paper's 10 %: {why}.")
+    pc = res.p_context
+    if pc:
+        ku = pc["ku"]
+        pos = sorted(ku)
+        where_first = min(pos, key=lambda x: ku[x])
+        mid = pos[len(pos) // 2]
+        txt = ("The paper's P tuning (raise kP until the response oscillates) on the emulated rig: "
+               "a 1 cm smooth step oscillates from kP = "
+               + ", ".join(f"{_f(ku[x], '{:g}')} 1/m at x = {x:g} m" for x in pos))
+        if ku[where_first] < min(ku[x] for x in pos if x != where_first):
+            txt += (f"; the loop goes unstable first {'at mid-stroke' if where_first == mid else 'near an end'}"
+                    + (", unlike the paper, which saw it first near the ends (where z of eq. 7 is "
+                       "largest): here the hydraulic mode is lowest and least damped at mid-stroke"
+                       if where_first == mid else ", as in the paper"))
+        if pc["zn_kP"]:
+            txt += (f". The bench's P uses kP = {res.linear_gains['p']:g} 1/m; at the "
+                    f"Ziegler-Nichols gain 0.5*Ku = {pc['zn_kP']:g} 1/m it settles in "
+                    f"{_f(pc['zn_settling'], '{:.3f}', ' s')}")
+        out.append(txt + ".")
+        sp_, sn_ = pc["seeds"]["p"], pc["seeds"]["proposed"]
+        out.append(f"Over {len(sp_)} sensor-noise seeds on the emulated rig the settling time is "
+                   f"{min(sp_):.3f}-{max(sp_):.3f} s for P and {min(sn_):.3f}-{max(sn_):.3f} s for "
+                   f"the proposed controller: the proposed one sticks at rest with an error of a "
+                   f"few tenths of a millimetre (eq. 18), close to the 2 % band, so its settling "
+                   f"time depends on where it sticks.")
     # bandwidth
     for col in ("nominal", "rig"):
         where = _where(col)
@@ -809,6 +855,74 @@ def _rest_error(res, col, rise):
     t_hold = sc.spec["moves"][1][0] if len(sc.spec["moves"]) > 1 else t[-1]
     i = int(np.searchsorted(t, t_hold - 0.01))
     return float(rec[i, COL["x_true"]] - rec[i, COL["x_ref"]])
+
+
+#: P gains of the tuning scan (1/m) and where along the stroke it steps (m).
+TUNE_GAINS = (20.0, 25.0, 32.0, 40.0, 50.0, 63.0, 80.0, 100.0, 126.0, 160.0, 200.0, 252.0, 320.0)
+TUNE_POSITIONS = (0.05, 0.61, 1.17)
+
+
+def oscillates(rec, t_from, pp_min=2e-4, crossings=6):
+    """Sustained oscillation of the position error after t_from: peak-to-peak
+    above ``pp_min`` and at least ``crossings`` zero crossings about its mean."""
+    t = rec[:, COL["time"]]
+    e = rec[:, COL["x_true"]] - rec[:, COL["x_ref"]]
+    w = e[t >= t_from]
+    if w.size < 10:
+        return False
+    d = w - w.mean()
+    return bool(np.ptp(w) > pp_min and np.sum(np.diff(np.sign(d)) != 0) >= crossings)
+
+
+def tune_p(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01):
+    """The paper's tuning of the P gain (section VIII.B): raise kP until the
+    response to a small smooth step oscillates; per position along the stroke
+    the smallest oscillating gain (inf if none of ``gains`` does)."""
+    from bench.scenarios import Scenario
+    s = emu.rig["stroke"]
+    out = {}
+    for x0 in positions:
+        d = step if x0 < 0.5 * s else -step
+        ku = math.inf
+        for kP in gains:
+            sc = Scenario("tune_p", "P tuning step", "moves", "p", 1.5, float(x0),
+                          {"moves": [[0.1, d, 0.15]], "gains": {"kP": float(kP)}})
+            if oscillates(emu.run(sc), 0.9):
+                ku = kP
+                break
+        out[float(x0)] = ku
+    return out
+
+
+def p_context(res, emu, scs, seeds=(1, 2, 3, 4, 5)):
+    """Context of the settling claim on the rig: the P tuning scan, the P
+    settling at the Ziegler-Nichols gain 0.5*Ku, and the settling times over
+    sensor-noise seeds (same identified controller)."""
+    ku = tune_p(emu)
+    ku_min = min(ku.values())
+    out = {"ku": ku, "ku_min": ku_min, "zn_kP": None, "zn_settling": None, "seeds": {}}
+    if math.isfinite(ku_min):
+        kzn = 0.5 * ku_min
+        out["zn_kP"] = kzn
+        worst = 0.0
+        for rise in ("0.15s", "0.11s"):
+            sc = scs[f"step_rise_{rise}"]
+            rec = emu.run(sc, "p", None, {"kP": kzn})
+            worst = max(worst, run_metrics(rec, sc, res.rate)["settling_time"])
+        out["zn_settling"] = worst
+    table = res.identification.table_model()
+    for ctrl in ("p", "proposed"):
+        vals = []
+        for seed in seeds:
+            e = RigEmulator(emu.rig, res.effects, Sensors.for_rig(emu.rig), seed=seed)
+            worst = 0.0
+            for rise in ("0.15s", "0.11s"):
+                sc = scs[f"step_rise_{rise}"]
+                rec = (e.run(sc, "p") if ctrl == "p" else e.run(sc, "nonlinear", "table", table))
+                worst = max(worst, run_metrics(rec, sc, res.rate)["settling_time"])
+            vals.append(worst)
+        out["seeds"][ctrl] = vals
+    return out
 
 
 def attribution(rig, effects, scs, settings, quick, seed):
