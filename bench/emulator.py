@@ -174,6 +174,8 @@ def check_effect(name, params):
         if not (math.isfinite(val) and spec.lo <= val <= spec.hi):
             raise ParameterError(f"effect {name}: {key} = {val!r} {spec.unit} outside its "
                                  f"documented range [{spec.lo:g}, {spec.hi:g}]")
+        if name == "sensor_delay" and val != round(val):
+            raise ParameterError(f"effect {name}: {key} = {val!r} must be a whole number of samples")
 
 
 def apply_effects(P, effects):

@@ -211,10 +211,6 @@ def test_spool_phase_lag_at_the_rig_rate(rig):
     assert abs(lag - lag_zoh) < 0.01 and abs(gain / gain_zoh - 1) < 1e-3
 
 
-@pytest.mark.xfail(strict=True, reason="hydroservo.valve.spool_rates does not clip xs' to "
-                   "+-spool_rate as documented; the spool overshoots the rate limit by about "
-                   "one sub-step of acceleration (52.6 1/s for a 50 1/s limit, fn 100 Hz, step u = 0.5, "
-                   "with the 167 us sub-step)")
 def test_spool_rate_limit(rig):
     P = rig_with(rig, effect("valve_dynamics", rate=50.0))
     plant = Plant(P, Ts=0.0005, x0=MID)

@@ -88,4 +88,5 @@ def spool_rates(u, xs, vs, P):
     if rate > 0.0:
         if (vs >= rate and acc > 0.0) or (vs <= -rate and acc < 0.0):
             acc = 0.0
+        return min(max(vs, -rate), rate), acc
     return vs, acc
