@@ -507,6 +507,9 @@ def main(argv=None):
         import json
         print(json.dumps(results))
     bad = {m: p for m, p in results.items() if p}
+    if not args.models:  # the FMI 3.0 plants too (build_fmus3.py, pythonfmu3)
+        bad.update({m: p for m, p in __import__("build_fmus3").build(
+            out=args.out, quiet=args.quiet, if_stale=args.if_stale).items() if p})
     if bad:
         print(f"build_fmus: validation problems in {', '.join(bad)}", file=sys.stderr)
         return 1

@@ -523,3 +523,139 @@ def tube_check(trace, ref_trace, name="jacobi"):
     reference given as ``{name: array}``: list of TubeResult."""
     from . import tube
     return tube.compare_traces(ref_trace, trace, ("x", "v", "p1", "p2", "F", "u"))
+
+
+# --------------------------------------------------------------------------- FMI 3 ME
+class _NoInput:
+    """fmpy's CVodeSolver calls input.apply(t) in its root function; the plant's
+    input is set at the sample events instead."""
+
+    def apply(self, *args, **kwargs):
+        pass
+
+
+def run_me_loop(scenario, me_fmu, rig=None, controller=None, duration=None, rtol=1e-9,
+                max_step=None):
+    """The closed loop with the FMI 3.0 Model Exchange plant (HydraulicPlantME)
+    integrated by fmpy's own CVode solver (fmpy.sundials.CVodeSolver, BDF with
+    root finding on the event indicators), the trajectory and the controller
+    in process (hydroservo.trajectory.evaluate, hydroservo.controller.control:
+    the numbers of the Trajectory and controller FMUs) sampled every Ts, in
+    the bench's Gauss-Seidel scheme: at t_k the controller reads the plant's
+    outputs and the references at t_k, u_k is set in event mode (an input
+    event: the solver restarts at t_k) and held over [t_k, t_k+1).
+
+    State events located by CVode (stick/slip, breakaway, end stops) are
+    handled as fmpy's simulate_fmu does: enterEventMode, updateDiscreteStates
+    until converged, enterContinuousTimeMode, solver restart.
+
+    Returns (Record with the bench.master columns that apply, stats dict)."""
+    import ctypes
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi3 import FMU3Model
+    from fmpy.sundials import CVodeSolver
+    from hydroservo.controller import N_CSTATE, S_AHAT, S_FD, S_VHAT, control
+    from hydroservo.trajectory import evaluate
+
+    exp = experiment_of(scenario, rig, controller, None, duration)
+    me_fmu = str(me_fmu)
+    md = read_model_description(me_fmu, validate=False)
+    if md.modelExchange is None:
+        raise BenchError(f"{me_fmu}: not a Model Exchange FMU")
+    unzip = extract(me_fmu)
+    variables = {v.name: v for v in md.modelVariables}
+    vr = {n: variables[n].valueReference for n in ("u", "x", "v", "p1", "p2", "F", "mode")}
+    log = []
+
+    def logger(env, status, category, message):
+        log.append((int(status), (message or b"").decode("utf-8", "replace")))
+
+    fmu = FMU3Model(guid=md.guid, unzipDirectory=unzip,
+                    modelIdentifier=md.modelExchange.modelIdentifier, instanceName="plantME")
+    stats = {"state_events": 0, "input_events": 0, "roots": {}, "rtol": rtol}
+    try:
+        fmu.instantiate(logMessage=logger)
+        params = {k: v for k, v in M.plant_parameters(exp).items() if k in variables}
+        reals = {variables[k].valueReference: float(v) for k, v in params.items()
+                 if variables[k].type == "Float64"}
+        fmu.setFloat64(list(reals), list(reals.values()))
+        fmu.enterInitializationMode(startTime=0.0, stopTime=(exp.n - 1) * exp.Ts)
+        fmu.exitInitializationMode()
+
+        def event_iteration():
+            while True:
+                need, term, _, _, _, _ = fmu.updateDiscreteStates()
+                if term:
+                    raise BenchError("HydraulicPlantME requested termination")
+                if not need:
+                    break
+
+        event_iteration()
+        fmu.enterContinuousTimeMode()
+        nz = md.numberOfEventIndicators
+        names_z = [v.name for v in md.modelVariables if v.name.startswith("z_")]
+        solver = CVodeSolver(nx=md.numberOfContinuousStates, nz=nz,
+                             get_x=fmu.getContinuousStates, set_x=fmu.setContinuousStates,
+                             get_dx=fmu.getContinuousStateDerivatives,
+                             get_z=fmu.getEventIndicators,
+                             get_nominals=fmu.getNominalsOfContinuousStates,
+                             set_time=fmu.setTime, input=_NoInput(), startTime=0.0,
+                             maxStep=max_step or exp.Ts, relativeTolerance=rtol,
+                             maxNumSteps=100000)
+        P, Pc, Pt = exp.P, exp.Pc, exp.Pt
+        cs = np.zeros(N_CSTATE)
+        ref = np.zeros(7)
+        cols = exp.columns()
+        data = np.zeros((exp.n, len(cols)))
+        out_vr = [vr[k] for k in ("x", "v", "p1", "p2", "F")]
+        Ts = exp.Ts
+        for k in range(exp.n):
+            t = k * Ts
+            x, v, p1, p2, F = fmu.getFloat64(out_vr)
+            evaluate(t, Pt, ref)
+            u = control(x, p1, p2, ref, Pc, cs)
+            row = {"time": t, "u": u, "x": x, "v": v, "p1": p1, "p2": p2, "F": F,
+                   "x_ref": ref[0], "v_ref": ref[1], "a_ref": ref[2], "j_ref": ref[3],
+                   "F_ref": ref[4], "F_ref_dot": ref[5], "u_ref": ref[6],
+                   "v_est": cs[S_VHAT], "F_d": cs[S_FD], "a_est": cs[S_AHAT]}
+            data[k] = [row[c] for c in cols]
+            if any(s >= 3 for s, _ in log):
+                raise BenchError(f"HydraulicPlantME: {[m for s, m in log if s >= 3][0]}")
+            if k == exp.n - 1:
+                break
+            # the input event at t_k
+            fmu.enterEventMode()
+            fmu.setFloat64([vr["u"]], [u])
+            event_iteration()
+            fmu.enterContinuousTimeMode()
+            solver.reset(t)
+            stats["input_events"] += 1
+            t_next = (k + 1) * Ts
+            tc = t
+            while tc < t_next and not math.isclose(tc, t_next, rel_tol=0, abs_tol=1e-13):
+                state_event, roots, tc = solver.step(tc, t_next)
+                fmu.setTime(tc)
+                if state_event:
+                    stats["state_events"] += 1
+                    for i in np.flatnonzero(roots):
+                        nm = names_z[i] if i < len(names_z) else str(i)
+                        stats["roots"][nm] = stats["roots"].get(nm, 0) + 1
+                    fmu.enterEventMode()
+                    event_iteration()
+                    fmu.enterContinuousTimeMode()
+                    solver.reset(tc)
+            fmu.setTime(t_next)
+        fmu.terminate()
+        del solver
+    finally:
+        try:
+            fmu.freeInstance()
+        except Exception:
+            pass
+        shutil.rmtree(unzip, ignore_errors=True)
+    meta = dict(exp.describe(), runner="HydraulicPlantME (FMI 3.0 ME) with fmpy's CVode; "
+                                       "trajectory and controller in process",
+                master=M.MASTER_SCHEME, solver=f"fmpy.sundials.CVodeSolver (BDF), rtol {rtol}, "
+                                               f"atol rtol*nominal, max step {max_step or exp.Ts}")
+    return M.Record(cols, data, meta), stats
