@@ -574,10 +574,11 @@ def claims(res):
                      "paper": "-", "nominal": "-",
                      "rig": f"{_f(pc['zn_settling'], '{:.3f}', ' s')} (kP = {_f(pc['zn_kP'], '{:g}')})",
                      "values": {"rig": pc["zn_settling"]}})
-        rows.append({"claim": "settling time over 5 sensor-noise seeds (P / proposed)", "paper": "-",
+        rows.append({"claim": f"settling time over {len(pc['seeds']['p'])} sensor-noise realisations "
+                              "(P / proposed)", "paper": "-",
                      "nominal": "-",
-                     "rig": (f"{min(pc['seeds']['p']):.3f}-{max(pc['seeds']['p']):.3f} s / "
-                             f"{min(pc['seeds']['proposed']):.3f}-{max(pc['seeds']['proposed']):.3f} s"),
+                     "rig": " / ".join(f"median {np.median(pc['seeds'][c]):.3f} s, max "
+                                       f"{max(pc['seeds'][c]):.3f} s" for c in ("p", "proposed")),
                      "values": {"rig": pc["seeds"]}})
     row("peak path error, proposed / P", "10 %", "{:.1%}", lambda c: path_ratio(res, c))
     row("peak path error P / proposed", "-", "{:.3g} mm / {:.3g} mm".format,
@@ -654,7 +655,7 @@ def differences(res):
         where = _where(col)
         sp, sn = settling(res, col, "p"), settling(res, col, "proposed")
         if abs(sp - P["settling_p"]) <= 0.2 * P["settling_p"]:
-            out.append(f"P settling {where} is {_f(sp, '{:.2f}', ' s')}, as the paper's about 0.4 s "
+            out.append(f"P settling {where} is {_f(sp, '{:.2f}', ' s')}, matching the paper's about 0.4 s "
                        f"(kP = {res.linear_gains['p']:g} 1/m).")
         else:
             out.append(f"P settling {where} is {_f(sp, '{:.2f}', ' s')} against the paper's about "
@@ -720,11 +721,23 @@ def differences(res):
                     f"{_f(pc['zn_settling'], '{:.3f}', ' s')}")
         out.append(txt + ".")
         sp_, sn_ = pc["seeds"]["p"], pc["seeds"]["proposed"]
-        out.append(f"Over {len(sp_)} sensor-noise seeds on the emulated rig the settling time is "
-                   f"{min(sp_):.3f}-{max(sp_):.3f} s for P and {min(sn_):.3f}-{max(sn_):.3f} s for "
-                   f"the proposed controller: the proposed one sticks at rest with an error of a "
-                   f"few tenths of a millimetre (eq. 18), close to the 2 % band, so its settling "
-                   f"time depends on where it sticks.")
+        frac = float(np.mean(np.asarray(sn_) >= 0.5 * np.median(sp_)))
+        out.append(f"Over {len(sp_)} sensor-noise realisations on the emulated rig the settling time is "
+                   f"{min(sp_):.3f}-{max(sp_):.3f} s for P and {min(sn_):.3f}-{max(sn_):.3f} s "
+                   f"(median {np.median(sn_):.3f} s) for the proposed controller; {frac:.0%} of the "
+                   f"proposed runs take half the P time or more. The proposed controller sticks at "
+                   f"rest with an error of up to (breakaway - g_hat(0))/kp (eq. 18), here several "
+                   f"tenths of a millimetre against the 0.30 mm band of the 1.5 cm step, so its "
+                   f"settling time depends on where it sticks.")
+        st = pc.get("stiff")
+        if st:
+            k0 = ctl_defaults()
+            out.append(f"With the outer loop at {st['hz']:g} Hz instead of the default "
+                       f"{math.sqrt(k0['kp'] / nominal_rig()['mass']) / (2 * math.pi):.0f} Hz (kp = "
+                       f"{st['kp']:.3g} N/m, kv = {st['kv']:.3g} N s/m) the same "
+                       f"{len(st['seeds'])} realisations settle in {min(st['seeds']):.3f}-"
+                       f"{max(st['seeds']):.3f} s (median {np.median(st['seeds']):.3f} s); the "
+                       f"catalogue keeps the bench's default gains.")
     # bandwidth
     for col in ("nominal", "rig"):
         where = _where(col)
@@ -842,6 +855,11 @@ def differences(res):
     return out
 
 
+def ctl_defaults():
+    from hydroservo.controller import DEFAULTS
+    return DEFAULTS
+
+
 def _step_size(res, rise):
     sc = load_scenarios()[f"step_rise_{rise}"]
     return min(abs(m[1]) for m in sc.spec["moves"])
@@ -894,7 +912,11 @@ def tune_p(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01):
     return out
 
 
-def p_context(res, emu, scs, seeds=(1, 2, 3, 4, 5)):
+#: Outer-loop natural frequency (zeta 1) of the comparison with a stiffer loop, Hz.
+STIFF_OUTER_HZ = 10.0
+
+
+def p_context(res, emu, scs, seeds=tuple(range(11, 21))):
     """Context of the settling claim on the rig: the P tuning scan, the P
     settling at the Ziegler-Nichols gain 0.5*Ku, and the settling times over
     sensor-noise seeds (same identified controller)."""
@@ -921,7 +943,19 @@ def p_context(res, emu, scs, seeds=(1, 2, 3, 4, 5)):
                 rec = (e.run(sc, "p") if ctrl == "p" else e.run(sc, "nonlinear", "table", table))
                 worst = max(worst, run_metrics(rec, sc, res.rate)["settling_time"])
             vals.append(worst)
+        # the catalogue's own run (seed given to run_paper, noise drawn after earlier runs) too
+        vals.insert(0, settling(res, "rig", ctrl))
         out["seeds"][ctrl] = vals
+    # the same realisations with a stiffer outer loop: a smaller stuck error |delta|/kp
+    w = 2 * math.pi * STIFF_OUTER_HZ
+    stiff = dict(table, kp=emu.rig["mass"] * w * w, kv=2 * emu.rig["mass"] * w)
+    vals = []
+    for seed in seeds:
+        e = RigEmulator(emu.rig, res.effects, Sensors.for_rig(emu.rig), seed=seed)
+        vals.append(max(run_metrics(e.run(scs[f"step_rise_{r}"], "nonlinear", "table", stiff),
+                                    scs[f"step_rise_{r}"], res.rate)["settling_time"]
+                        for r in ("0.15s", "0.11s")))
+    out["stiff"] = {"hz": STIFF_OUTER_HZ, "kp": stiff["kp"], "kv": stiff["kv"], "seeds": vals}
     return out
 
 

@@ -27,6 +27,11 @@ def test_proposed_beats_p_on_settling(res):
     prop = paper.settling(res, "rig", "proposed")
     assert math.isfinite(p) and p > 0.2  # the P controller creeps in (paper: about 0.4 s)
     assert prop < 0.5 * p, (prop, p)
+    # and typically, over sensor-noise realisations (the single run could be a lucky draw)
+    import numpy as np
+    seeds = res.p_context["seeds"]
+    assert np.median(seeds["proposed"]) < 0.5 * np.median(seeds["p"]), seeds
+    assert max(seeds["proposed"]) < min(seeds["p"]), seeds
 
 
 def test_proposed_beats_p_on_path_error(res):

@@ -42,7 +42,7 @@ def run(args):
     print("headline claims (paper | nominal model | emulated rig):")
     for r in res.claims:
         print(f"  {r['claim']}\n      {r['paper']} | {r['nominal']} | {r['rig']}")
-    print(f"paper: {len(res.figures)} figures, {sum(len(v) for v in res.runs.values())} runs "
+    print(f"paper: {len(res.figures)} figures, {sum(len(v) for v in res.runs.values())} catalogue runs "
           f"in {res.seconds:.1f} s")
     print(f"report: {res.index.resolve()}")
     return 0
