@@ -25,8 +25,25 @@ Columns
              g_hat = 0 versus a table at 75 % of the actual friction.
 
 Every run is the in-process closed loop (:mod:`hydroservo.closed_loop`, the
-kernels the FMUs run); ``fmu_check`` runs one scenario of the nominal column
-through the FMUs as well and reports the largest difference.
+kernels the FMUs run).  The FMU agreement check runs one scenario of the
+nominal column through the FMUs as well (``fmu_check``: by default only when
+the FMUs are built and up to date, so the main job never waits for a build).
+Gains are the bench's defaults (``hydroservo.controller.DEFAULTS``: kF 150
+1/s, outer loop 8 Hz with zeta 1; P kP = 25 1/m, PD kV = 0.6 s/m from
+``bench.scenarios.LINEAR_DEFAULTS``).
+
+Beside the catalogue the report measures: each effect alone on three runs
+(attribution), the paper's P tuning (raise kP until a small step
+oscillates, at three positions along the stroke), the P settling at the
+Ziegler-Nichols gain, and the settling times over further sensor-noise
+realisations, also with a 10 Hz outer loop.
+
+Metrics written here, not in :mod:`bench.metrics`: :func:`vector_error`
+(|Y/R - 1| of the fundamentals), :func:`pressure_spectrum` /
+:func:`spectrum_peak` / :func:`band_rms` (the line-wave peak: Welch spectra
+with the drive's harmonics and their aliases masked, prominence against the
+median within +-30 Hz), :func:`oscillates` (the tuning scan's criterion)
+and the share of saturated valve commands.
 
 The friction runs of the identification
 ---------------------------------------
@@ -38,10 +55,17 @@ oscillates above 1 and is unstable above 2).  Identified with constant
 commands down to |u| = 0.0025 (the identification benchmark's levels), the
 table's inner breakpoints are at +-0.9 mm/s where the stiction peak is
 +871/-597 N: Ts*S/m = 3.6, the observer rings and the force loop chases it
-(force spikes of +-3.5 kN at every reversal, and the 2 Hz error *grows*
-with the table).  The paper run therefore starts its constant-command runs
-at |u| = 0.013 (:data:`FRICTION_LEVELS`; the slowest run near 4 mm/s),
-which gives Ts*S/m below 1.  The report prints Ts*S/m of the table used.
+(force spikes of +-3.5 kN at every reversal; the 2 Hz peak error was
+0.46 mm with that table against 0.26 mm with Coulomb only).  The paper run
+therefore starts its constant-command runs at |u| = 0.013
+(:data:`FRICTION_LEVELS`; the slowest run near 4 mm/s), which gives
+Ts*S/m = 0.6.  The report prints Ts*S/m of the table used.
+
+Reduced catalogue (``quick``, for the tests): the sine runs above 2 Hz
+last 1.5 s and the force runs 0.5 s; the 2 Hz sines, the steps, the path
+and the identification stay in full (a shorter sweep biases beta by ~10 %,
+and the 2 Hz errors need several periods: stick-slip differs from period
+to period).
 """
 import html
 import math
@@ -333,6 +357,8 @@ def run_metrics(rec, scenario, rate):
     else:
         out.update(metrics.evaluate(rec, scenario, ["peak_error", "rms_error", "settling_time"],
                                     band_frac=SETTLE_BAND))
+        u = np.abs(rec[:, COL["u"]])
+        out["u_saturated"] = float(np.mean(u >= 0.999 * np.max(u))) if np.max(u) >= 0.99 else 0.0
     return {k: (float(v) if v is not None else None) for k, v in out.items()}
 
 
@@ -688,12 +714,20 @@ def differences(res):
                        "proposed controller's error is sampling and observer lag")
             else:
                 e0 = res.m("nominal", "path_proposed", "peak_error")
-                why = (f"the emulated rig's effects add only {1e3 * (en - e0):.2f} mm to the "
-                       f"proposed controller's {1e3 * e0:.2f} mm on the nominal model, while the P "
-                       f"controller's error ({1e3 * ep:.1f} mm) is set by its gain; a paper-like 10 % "
-                       f"would need about {1e3 * 0.1 * ep:.1f} mm, i.e. effects the emulator does "
-                       f"not have or has smaller (friction varying along the stroke, supply droop, "
-                       f"valve overlap; the default run leaves those off)")
+                sat = res.m(col, "path_proposed", "u_saturated")
+                if r < P["path_ratio"]:
+                    why = (f"the emulated rig's effects add only {1e3 * (en - e0):.2f} mm to the "
+                           f"proposed controller's {1e3 * e0:.2f} mm on the nominal model, while the "
+                           f"P controller's error ({1e3 * ep:.1f} mm) is set by its gain; a paper-like "
+                           f"10 % would need about {1e3 * 0.1 * ep:.1f} mm, i.e. effects the emulator "
+                           f"does not have or has smaller (friction varying along the stroke, supply "
+                           f"droop, valve overlap; the default run leaves those off)")
+                else:
+                    why = (f"the emulated rig's effects add {1e3 * (en - e0):.2f} mm to the proposed "
+                           f"controller's {1e3 * e0:.2f} mm on the nominal model")
+                if sat > 0.01:
+                    why += (f"; the valve command is saturated in {sat:.0%} of the path: the rig's "
+                            f"valve cannot give the path's speed")
                 if "path_proposed" in att:
                     worst = max(att["path_proposed"].items(), key=lambda kv: kv[1])
                     why += (f"; of the effects on, {worst[0]} alone gives the largest peak error "
