@@ -24,9 +24,12 @@ Every indicator is positive between events.  In event mode
 as the fixed-step integrator does: sliding with mode*v <= 0 -> v = 0 and
 the mode at rest (:func:`hydroservo.friction.mode_at_rest`); an end stop
 crossed -> x on the stop, v = 0 (inelastic impact), mode at rest; stuck with
-F outside the band -> sliding towards F.  A located root a hair before the
-crossing leaves the mode unchanged and the indicator crosses again right
-after the restart.
+F on or outside the band edge -> sliding towards F.  (CVode returns the
+root at the first point where the indicator has changed sign *or is zero*;
+an indicator exactly zero at the restart is not reported again when it
+then goes negative, so "on the edge" must count as crossed.)  While stuck
+the FMU holds x and v exactly (set_continuous_states), as the fixed-step
+integrator does: solver noise must not move a piston off an end stop.
 """
 import math
 
@@ -74,6 +77,7 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
         self._y = np.array(pl.y[:4], dtype=float)
         self._dy = np.zeros(4)
         self._mode = int(pl.mode)
+        self._x_stuck = float(self._y[0])
         y = self._y
         self.vr_states = []
         for i, (name, unit, desc) in enumerate(OUTPUTS):
@@ -116,6 +120,7 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
         self._P = pl.P
         self._y[:] = pl.y[:4]
         self._mode = int(pl.mode)
+        self._x_stuck = float(self._y[0])
         self._ready = True
 
     def _u_sat(self):
@@ -187,7 +192,16 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
         return self._y.tolist()
 
     def set_continuous_states(self, values):
-        self._y[:] = values
+        y = self._y
+        y[:] = values
+        if self._mode == 0:
+            # stuck: x and v are constants (rhs gives dx = dv = 0); the
+            # integrator's Newton corrections would leave rounding noise on
+            # them (1e-30 m), which at an end stop moves x off the stop and
+            # closes the open side of the breakaway band (stick_band): a
+            # chatter of spurious breakaway/stop events.  Hold them exactly.
+            y[0] = self._x_stuck
+            y[1] = 0.0
 
     def get_number_of_continuous_states(self):
         return 4
@@ -233,19 +247,24 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
                     y[0] = min(max(y[0], 0.0), P[STROKE])
                 y[1] = 0.0
                 self._mode = int(mode_at_rest(F, y[0], P))
+                self._x_stuck = float(y[0])
                 return True
             return False
+        # at an event the located root may sit exactly on the band edge (the
+        # indicator is 0.0, not yet negative): an edge reached is left
+        # (CVode would not report the crossing again from an exact zero)
         lo, hi = stick_band(y[0], P)
-        if F > hi:
+        if F >= hi:
             self._mode = 1
-        elif F < lo:
+        elif F <= lo:
             self._mode = -1
         return False
 
     # --- FMU state -----------------------------------------------------------------------
     def save_internal(self):
-        return {"y": self._y.tolist(), "mode": self._mode}
+        return {"y": self._y.tolist(), "mode": self._mode, "x_stuck": self._x_stuck}
 
     def restore_internal(self, d):
         self._y[:] = d["y"]
         self._mode = int(d["mode"])
+        self._x_stuck = float(d.get("x_stuck", self._y[0]))
