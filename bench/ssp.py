@@ -535,13 +535,16 @@ class _NoInput:
 
 
 def run_me_loop(scenario, me_fmu, rig=None, controller=None, duration=None, rtol=1e-9,
-                max_step=None):
+                max_step=None, fmu_dir=None):
     """The closed loop with the FMI 3.0 Model Exchange plant (HydraulicPlantME)
     integrated by fmpy's own CVode solver (fmpy.sundials.CVodeSolver, BDF with
     root finding on the event indicators), the trajectory and the controller
     in process (hydroservo.trajectory.evaluate, hydroservo.controller.control:
     the numbers of the Trajectory and controller FMUs) sampled every Ts, in
-    the bench's Gauss-Seidel scheme: at t_k the controller reads the plant's
+    the bench's Gauss-Seidel scheme (with ``fmu_dir``: the Trajectory and
+    controller FMI 2.0 co-simulation FMUs of that directory instead, stepped
+    by this loop; pythonfmu and pythonfmu3 FMUs in one process): at t_k the
+    controller reads the plant's
     outputs and the references at t_k, u_k is set in event mode (an input
     event: the solver restarts at t_k) and held over [t_k, t_k+1).
 
@@ -604,6 +607,9 @@ def run_me_loop(scenario, me_fmu, rig=None, controller=None, duration=None, rtol
                              maxStep=max_step or exp.Ts, relativeTolerance=rtol,
                              maxNumSteps=100000)
         P, Pc, Pt = exp.P, exp.Pc, exp.Pt
+        if fmu_dir is not None:
+            units = _sampled_fmus(exp, fmu_dir)
+            stats["controller"] = "FMI 2.0 FMUs: Trajectory, " + exp.controller_fmu
         cs = np.zeros(N_CSTATE)
         ref = np.zeros(7)
         cols = exp.columns()
@@ -613,12 +619,16 @@ def run_me_loop(scenario, me_fmu, rig=None, controller=None, duration=None, rtol
         for k in range(exp.n):
             t = k * Ts
             x, v, p1, p2, F = fmu.getFloat64(out_vr)
-            evaluate(t, Pt, ref)
-            u = control(x, p1, p2, ref, Pc, cs)
-            row = {"time": t, "u": u, "x": x, "v": v, "p1": p1, "p2": p2, "F": F,
+            if fmu_dir is None:
+                evaluate(t, Pt, ref)
+                u = control(x, p1, p2, ref, Pc, cs)
+                ctl_out = {"u": u, "v_est": cs[S_VHAT], "F_d": cs[S_FD], "a_est": cs[S_AHAT]}
+            else:
+                ref[:], ctl_out = units.sample(t, Ts, {"x": x, "p1": p1, "p2": p2})
+                u = ctl_out["u"]
+            row = {"time": t, "x": x, "v": v, "p1": p1, "p2": p2, "F": F,
                    "x_ref": ref[0], "v_ref": ref[1], "a_ref": ref[2], "j_ref": ref[3],
-                   "F_ref": ref[4], "F_ref_dot": ref[5], "u_ref": ref[6],
-                   "v_est": cs[S_VHAT], "F_d": cs[S_FD], "a_est": cs[S_AHAT]}
+                   "F_ref": ref[4], "F_ref_dot": ref[5], "u_ref": ref[6], **ctl_out}
             data[k] = [row[c] for c in cols]
             if any(s >= 3 for s, _ in log):
                 raise BenchError(f"HydraulicPlantME: {[m for s, m in log if s >= 3][0]}")
@@ -654,8 +664,57 @@ def run_me_loop(scenario, me_fmu, rig=None, controller=None, duration=None, rtol
         except Exception:
             pass
         shutil.rmtree(unzip, ignore_errors=True)
+        if fmu_dir is not None and "units" in locals():
+            units.close()
     meta = dict(exp.describe(), runner="HydraulicPlantME (FMI 3.0 ME) with fmpy's CVode; "
                                        "trajectory and controller in process",
                 master=M.MASTER_SCHEME, solver=f"fmpy.sundials.CVodeSolver (BDF), rtol {rtol}, "
                                                f"atol rtol*nominal, max step {max_step or exp.Ts}")
     return M.Record(cols, data, meta), stats
+
+
+class _SampledFmus:
+    """The Trajectory and controller FMI 2.0 FMUs, sampled by run_me_loop."""
+
+    def __init__(self, exp, fmu_dir):
+        self.units = []
+        self.traj = self._unit("Trajectory", fmu_dir)
+        self.ctrl = self._unit(exp.controller_fmu, fmu_dir)
+        stop = (exp.n - 1) * exp.Ts
+        for u in self.units:
+            u.setup(stop)
+        self.traj.set_parameters(M.trajectory_parameters(exp), optional=("u_prbs", "u_prbs_dt"))
+        self.ctrl.set_parameters(M.controller_parameters(exp))
+        for u in self.units:
+            u.initialize()
+        self.ins, self.outs = M.CONTROLLER_IO[exp.controller_fmu]
+        self.t_vr = [self.traj.var(n).valueReference for n in M.TRAJ_OUTPUTS]
+        self.ci_vr = [self.ctrl.var(n).valueReference for n in self.ins]
+        self.co_vr = [self.ctrl.var(n).valueReference for n in self.outs]
+
+    def _unit(self, name, fmu_dir):
+        u = M.FmuUnit(name, M.fmu_path(name, fmu_dir), instance_name=f"{name}_me_loop")
+        self.units.append(u)
+        return u
+
+    def sample(self, t, Ts, plant):
+        """References at t, controller step at t with the plant's samples; the
+        trajectory is stepped to t + Ts.  Returns (refs[7], {output: value})."""
+        refs = self.traj.fmu.getReal(self.t_vr)
+        vals = dict(zip(M.TRAJ_OUTPUTS, refs), **plant)
+        self.ctrl.fmu.setReal(self.ci_vr, [vals[n] for n in self.ins])
+        self.ctrl.fmu.doStep(t, Ts)
+        out = dict(zip(self.outs, self.ctrl.fmu.getReal(self.co_vr)))
+        self.traj.fmu.doStep(t, Ts)
+        return refs, out
+
+    def close(self):
+        for u in reversed(self.units):
+            try:
+                u.close()
+            except Exception:
+                pass
+
+
+def _sampled_fmus(exp, fmu_dir):
+    return _SampledFmus(exp, fmu_dir)

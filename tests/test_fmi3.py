@@ -167,11 +167,13 @@ def test_me_end_stop(fmus3):
     np.testing.assert_allclose(r["x"], ref[:, 0], rtol=0, atol=1e-6)
 
 
-@pytest.mark.parametrize("name", ME_CASES)
-def test_me_plant_in_the_closed_loop_stays_in_the_reference_tube(name, fmus3, fmu_dir):
+@pytest.mark.parametrize("name,rtol", [(n, 1e-9) for n in ME_CASES]
+                         + [("position_sine_8.5hz", 1e-5)])
+def test_me_plant_in_the_closed_loop_stays_in_the_reference_tube(name, rtol, fmus3, fmu_dir):
+    """rtol 1e-9 (bench.ssp.run_me_loop's default) and fmpy's default 1e-5."""
     case = R.get_case(name)
     rec, stats = ssp.run_me_loop(case.scenario, fmus3["HydraulicPlantME"],
-                                 controller=case.controller)
+                                 controller=case.controller, rtol=rtol)
     ref = R.load_reference(name)
     assert not R.is_stale(ref, case), f"reference {name} is stale"
     results = tube.check_trace(ref, ssp.trace_of(rec))
@@ -181,15 +183,27 @@ def test_me_plant_in_the_closed_loop_stays_in_the_reference_tube(name, fmus3, fm
     # and it agrees with the FMI 2.0 RK4 plant in the same (Gauss-Seidel) loop
     d = ssp.relative_difference(rec, M.run_fmus(case.scenario, controller=case.controller,
                                                 fmu_dir=fmu_dir), ("x", "v", "p1", "p2", "F", "u"))
-    assert max(d.values()) < 1e-5, d
+    assert max(d.values()) < (1e-5 if rtol <= 1e-9 else 2e-2), d
     # max |ME - reference| stays a small share of the tube half-width
     for r in results:
         t = r.tube
         got = ssp.trace_of(rec)[t.variable]
         diff = np.max(np.abs(got - np.interp(rec["time"], ref.time, ref.data[t.variable])))
-        assert diff < 0.5 * t.half_width, (t.variable, diff, t.half_width)
+        assert diff < (0.01 if rtol <= 1e-9 else 0.5) * t.half_width, \
+            (t.variable, diff, t.half_width)
     if name == "position_sine_8.5hz":
         assert stats["roots"].get("z_slip", 0) >= 10 and stats["state_events"] >= 10
+
+
+def test_me_loop_with_the_fmi2_trajectory_and_controller_fmus(fmus3, fmu_dir):
+    """The same loop with the Trajectory and controller as FMI 2.0 co-simulation
+    FMUs (pythonfmu and pythonfmu3 in one process): the in-process numbers, bit
+    for bit (the FMUs are thin wrappers of the same kernels)."""
+    sc = ssp.experiment_of("position_sine_8.5hz", duration=0.4)
+    a, _ = ssp.run_me_loop(sc, fmus3["HydraulicPlantME"])
+    b, st = ssp.run_me_loop(sc, fmus3["HydraulicPlantME"], fmu_dir=fmu_dir)
+    assert "NonlinearController" in st["controller"]
+    np.testing.assert_array_equal(a.data, b.data)
 
 
 def test_fmu_state_round_trip_cs3_and_me(fmus3):
