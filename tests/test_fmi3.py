@@ -303,3 +303,31 @@ def test_no_crash_at_process_exit(fmus3):
         assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), \
             (proc.returncode, proc.stdout[-500:], proc.stderr[-2000:])
         assert "corrupted" not in proc.stderr
+
+
+def test_ecos_runs_the_fmi3_cs_plant_like_the_fmi2_plant(fmus3, fmu_dir):
+    """Ecos (ecospy) imports FMI 3.0 co-simulation: HydraulicPlant3 next to the
+    FMI 2.0 HydraulicPlant, same command, same numbers bit for bit."""
+    try:
+        from ecospy.EcosSimulation import EcosSimulation
+        from ecospy.EcosSimulationStructure import EcosSimulationStructure
+    except Exception as exc:
+        pytest.skip(f"ecospy cannot be loaded (Debian libtbb12: .ci/install-tools.sh): {exc}")
+    ss = EcosSimulationStructure()
+    ss.add_model("p3", str(fmus3["HydraulicPlant3"]))
+    ss.add_model("p2", str(M.fmu_path("HydraulicPlant", fmu_dir)))
+    ss.add_parameter_set("p", {"p3::u": 0.03, "p2::u": 0.03, "p3::x0": 0.3, "p2::x0": 0.3})
+    sim = EcosSimulation(structure=ss, step_size=TS)
+    rows = []
+    try:
+        assert sim.init(0.0, "p")
+        for _ in range(120):
+            sim.step(1)
+            rows.append([sim.get_real(f"{p}::{v}") for p in ("p3", "p2")
+                         for v in ("x", "v", "p1", "p2", "F")])
+        sim.terminate()
+    finally:
+        sim.free()
+    a = np.array(rows)
+    np.testing.assert_array_equal(a[:, :5], a[:, 5:])
+    assert a[-1, 0] > 0.3
