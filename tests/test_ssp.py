@@ -192,6 +192,16 @@ def test_cli_writes_the_ssp(tmp_path, fmu_dir):
     assert float(de.get("stopTime")) == pytest.approx(0.1)
 
 
+@needs_libcosim
+def test_cli_run_compares_libcosim_with_fmpy(tmp_path, fmu_dir):
+    out = tmp_path / "sys.ssp"
+    proc = subprocess.run([sys.executable, "-m", "bench", "ssp", SCENARIO, "--out", str(out),
+                           "--duration", "0.1", "--run"], capture_output=True, text=True, cwd=ROOT,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "(the same scheme): max relative difference 0" in proc.stdout, proc.stdout
+
+
 def test_cli_unknown_scenario(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "bench", "ssp", "no_such", "--out",
                            str(tmp_path / "x.ssp")], capture_output=True, text=True, cwd=ROOT)
