@@ -465,17 +465,6 @@ def trace_of(record):
             **{v: np.asarray(record[v]) for v in ("x", "v", "p1", "p2", "F", "u")}}
 
 
-def copy_fmus_into(ssp, directory):
-    """Extract the FMUs of an SSP into ``directory`` (for tools reading FMUs)."""
-    directory = Path(directory)
-    with zipfile.ZipFile(ssp) as z:
-        for name in z.namelist():
-            if name.startswith("resources/") and name.endswith(".fmu"):
-                with z.open(name) as src, open(directory / Path(name).name, "wb") as dst:
-                    shutil.copyfileobj(src, dst)
-    return directory
-
-
 # --------------------------------------------------------------------------- reference
 def jacobi_reference(scenario, controller=None, rig=None, rtol=None, atol=None):
     """The reference solution of the loop in libcosim's Jacobi scheme: the
@@ -553,8 +542,6 @@ def run_me_loop(scenario, me_fmu, rig=None, controller=None, duration=None, rtol
     until converged, enterContinuousTimeMode, solver restart.
 
     Returns (Record with the bench.master columns that apply, stats dict)."""
-    import ctypes
-
     from fmpy import extract, read_model_description
     from fmpy.fmi3 import FMU3Model
     from fmpy.sundials import CVodeSolver

@@ -11,7 +11,6 @@ simulator is a C++ host: there the FMUs load only with libpython preloaded
 (LD_PRELOAD), as docs/TOOLS.md says; that case is tested too.
 """
 import csv
-import math
 import os
 import shutil
 import stat

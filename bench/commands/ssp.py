@@ -36,7 +36,7 @@ def run(args):
     if not args.run:
         return 0
     try:
-        import libcosimpy  # noqa: F401
+        import libcosimpy  # noqa: F401  (checked before the run)
     except ImportError:
         raise BenchError("--run needs libcosimpy (pip install '.[tools]')") from None
     lc = ssp.libcosim_record(path, exp)
@@ -47,6 +47,6 @@ def run(args):
     d_g = ssp.relative_difference(lc, gs, cols)
     print(f"libcosim vs fmpy, Jacobi (the same scheme): max relative difference "
           f"{max(d_j.values()):.3g}")
-    print(f"libcosim vs fmpy, Gauss-Seidel (the bench's scheme): "
+    print("libcosim vs fmpy, Gauss-Seidel (the bench's scheme): "
           + ", ".join(f"{c} {d_g[c]:.3g}" for c in cols))
     return 0 if max(d_j.values()) <= 1e-9 else 1

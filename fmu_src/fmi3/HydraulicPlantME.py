@@ -110,8 +110,7 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
 
     # --- physics ----------------------------------------------------------------
     def build(self):
-        from hydroservo.friction import mode_at_rest
-        from hydroservo.plant import Plant, fluid_force
+        from hydroservo.plant import Plant
         pv = self._pv
         P = self.plant_vector()
         # Plant validates the initial state (x0 in the stroke, finite values)

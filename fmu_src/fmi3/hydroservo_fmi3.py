@@ -23,7 +23,6 @@ name): hence ``hydroservo_fmi3``.
 """
 import math
 
-import numpy as np
 from pythonfmu3 import Fmi3Causality, Fmi3Initial, Fmi3SlaveBase, Fmi3Status, Fmi3Variability
 from pythonfmu3.default_experiment import DefaultExperiment
 from pythonfmu3.variables import Float64, Int32
@@ -285,12 +284,5 @@ def saturate(u, P):
     return min(max(u, -um), um)
 
 
-def finite_or_fail(slave, name, value):
-    if not math.isfinite(value):
-        raise fs.ParameterError(f"{name} = {value!r} is not a finite number")
-    return value
-
-
-__all__ = ["PlantBase3", "OUTPUTS", "F_DESCRIPTION", "saturate", "finite_or_fail",
-           "Float64", "Int32", "Fmi3Causality", "Fmi3Variability", "Fmi3Initial", "Fmi3Status",
-           "np", "PHASE_RUN"]
+__all__ = ["PlantBase3", "OUTPUTS", "F_DESCRIPTION", "saturate", "Float64", "Int32",
+           "Fmi3Causality", "Fmi3Variability", "Fmi3Initial", "Fmi3Status", "PHASE_RUN"]
