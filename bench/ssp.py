@@ -49,9 +49,20 @@ initialisation, its start value 0): one sample of extra delay in the loop.
 call order per FMU, same step times) so that the two can be compared to
 rounding; the Gauss-Seidel bench run differs from it by the delay.
 
+Ecos (:func:`ecos_record`) steps the same Jacobi scheme with t_k+1 = t_k + h
+accumulated in double (``run_jacobi(..., clock="ecos")``).
+:func:`jacobi_reference` is the reference solution of the Jacobi loop (the
+bench's Radau reference solver), for tube checks of these runs: the stored
+references are Gauss-Seidel.
+
 Records: row k holds the samples at t_k (plant outputs, references) and the
 controller's outputs computed from them (u_k ...), as in bench.master; in
 the Jacobi scheme the plant applied u_{k-1} over [t_k, t_k+1).
+
+Also here, as the other way of running the plant outside the bench's
+master: :func:`run_me_loop`, the closed loop with the FMI 3.0 Model Exchange
+plant (fmu_src/fmi3/HydraulicPlantME.py) integrated by fmpy's CVode.
+See docs/TOOLS.md for what was measured.
 """
 import math
 import shutil
