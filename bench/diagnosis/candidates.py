@@ -69,6 +69,8 @@ class Candidate:
     n_sub: int = 5         # RK4 sub-steps per sample for the replay (errors < 2 um, 2 kPa)
     delays: tuple = (0,)   # command delays (samples) to try
     effect: str = ""       # the effect class it stands for (default: its name)
+    effect_nfev: int = 10  # residual evaluations for the effect alone, then ...
+    joint_nfev: int = 4    # ... jointly with the recalibration
 
     @property
     def effect_class(self):
@@ -90,8 +92,7 @@ def _set(P, recal_values, effect, values):
     if effect == "valve_dynamics":
         P[prm.SPOOL_FN], P[prm.SPOOL_ZETA] = values
     elif effect == "line_dynamics":
-        P[prm.LINE_F], P[prm.LINE_ZETA] = values
-        P[prm.LINE_FRAC] = 0.8
+        P[prm.LINE_F], P[prm.LINE_ZETA], P[prm.LINE_FRAC] = values
     elif effect == "stiction":
         rp, rn, vs = values
         P[prm.FS_POS], P[prm.FS_NEG], P[prm.V_STRIBECK] = rp * fcp, rn * fcn, vs
@@ -132,8 +133,10 @@ EFFECT_CANDIDATES = (
         grid=((40.0, 0.7), (80.0, 0.7), (150.0, 0.7), (300.0, 0.7)), n_sub=8),
     Candidate("line_dynamics", "lumped lines with a standing-wave mode", (
         Free("f", "Hz", 100.0, 245.0, 195.0, log=True),
-        Free("zeta", "1", 0.003, 0.3, 0.03, log=True)),
-        grid=((120.0, 0.03), (160.0, 0.03), (195.0, 0.03), (230.0, 0.03)), n_sub=10),
+        Free("zeta", "1", 0.003, 0.3, 0.03, log=True),
+        Free("frac", "1", 0.3, 0.95, 0.8)),
+        grid=((120.0, 0.03, 0.8), (160.0, 0.03, 0.8), (195.0, 0.03, 0.8), (230.0, 0.03, 0.8),
+              (195.0, 0.03, 0.5)), n_sub=10, effect_nfev=15, joint_nfev=6),
     Candidate("stiction", "Stribeck friction above the Coulomb level, by direction", (
         Free("ratio_pos", "1", 1.0, 4.0, 1.5),
         Free("ratio_neg", "1", 1.0, 4.0, 1.5),
@@ -157,7 +160,8 @@ EFFECT_CANDIDATES = (
         Free("alpha", "1", 1e-4, 0.08, 0.005, log=True),
         # polytropic exponent, widened beyond [1, 1.4] as a shape parameter
         Free("kappa", "1", 0.5, 3.0, 1.2, log=True)),
-        grid=((0.002, 1.2), (0.01, 1.2), (0.03, 1.2), (0.01, 0.7), (0.01, 2.5))),
+        grid=((0.002, 1.2), (0.006, 1.2), (0.01, 1.2), (0.03, 1.2), (0.01, 0.7), (0.01, 2.5)),
+        effect_nfev=25, joint_nfev=12),
     Candidate("supply_droop", "supply pressure falling with flow", (
         Free("droop", "1", 0.0, 0.4, 0.02),),
         grid=((0.02,), (0.06,), (0.15,))),

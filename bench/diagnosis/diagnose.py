@@ -79,7 +79,7 @@ def diagnose(traces, rig=None, progress=None):
     S_held = replay.state_sensitivities(split.held, P0, 0, C.NOMINAL.n_sub)
     say("recalibrating the nominal parameters (c1..c4, beta, mass, Coulomb, ps, V10, V20)")
     recal_fit = fitting.fit_candidate(split.train, P0, C.NOMINAL, recal, nominal_values,
-                                      joint_nfev=6, S=S_train)
+                                      joint_nfev=15, S=S_train)
     fits = {"parameter_error": recal_fit}
     for cand in C.EFFECT_CANDIDATES:
         say(f"fitting {cand.name}")

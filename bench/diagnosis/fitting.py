@@ -85,7 +85,7 @@ class Objective:
         return float(np.sqrt(np.mean(sol.fun ** 2)))
 
 
-def fit_candidate(win, P0, candidate, recal, start, effect_nfev=10, joint_nfev=4, S=None):
+def fit_candidate(win, P0, candidate, recal, start, effect_nfev=None, joint_nfev=None, S=None):
     """Fit recalibration + effect parameters of ``candidate`` on windows ``win``.
 
     ``start`` holds starting values of the recalibration parameters (the
@@ -97,6 +97,8 @@ def fit_candidate(win, P0, candidate, recal, start, effect_nfev=10, joint_nfev=4
     """
     free = tuple(recal) + tuple(candidate.free)
     n_recal = len(recal)
+    effect_nfev = candidate.effect_nfev if effect_nfev is None else effect_nfev
+    joint_nfev = candidate.joint_nfev if joint_nfev is None else joint_nfev
     best = None
     for delay in candidate.delays:
         starts = [list(start) + list(g) for g in candidate.grid] or \
