@@ -1,4 +1,4 @@
-"""Shared fixtures of the physics-core tests: the nominal rig and its plant."""
+"""Shared fixtures: the nominal rig and its plant; the FMUs built before collection."""
 import numpy as np
 import pytest
 
@@ -41,3 +41,16 @@ def record_plant(plant, commands):
         plant.step(float(u))
         states[k + 1], modes[k + 1] = plant.y[:4], plant.mode
     return states, modes
+
+
+def pytest_sessionstart(session):
+    """Build build/fmus if missing or stale, so the FMU tests run instead of skipping.
+
+    (Before collection, because the FMU tests decide to skip at collection;
+    the build runs in a child process, so no FMU is loaded here.)
+    """
+    try:
+        from bench.master import ensure_fmus
+        ensure_fmus(log=lambda msg: print(f"\nconftest: {msg}"))
+    except Exception as exc:  # the FMU tests then skip and say why
+        print(f"\nconftest: could not build the FMUs ({exc})")

@@ -165,14 +165,15 @@ def test_in_process_passes_fast_subset():
         assert r.tube.relative_excursion < -0.9, (r.reference, r.tube.variable)
 
 
-def test_in_process_passes_sensitive_case_with_horizon():
-    """A run whose loop hunts in stick-slip: strict up to the horizon, loose after."""
+def test_in_process_passes_step_case_with_horizon_logic():
+    """The smooth step, where the position law used to hunt in stick-slip at
+    rest: one strict segment when the reference is predictable to its end,
+    strict up to the horizon and loose after it otherwise."""
     name = "step_rise_0.15s"
     ref = R.load_reference(name)
-    assert ref.meta["predictable_until"] is not None
     results = tube.check_scenarios([name], tube.in_process_runner)
     segments = {r.segment for r in results}
-    assert len(segments) == 2
+    assert len(segments) == (1 if ref.meta["predictable_until"] is None else 2)
     assert all(r.passed for r in results), [(r.segment, r.tube.variable) for r in results if not r.passed]
 
 
