@@ -160,3 +160,24 @@ if __name__ == "__main__":
     for name, dx, dp, ox, op in convergence_table():
         flag = "" if dx < DX_MAX * 1e6 and dp < DP_MAX / 1e3 else "  FAILS"
         print(f"{name:22s} {dx:15.3g} {dp:10.3g} {ox:15.3g} {op:10.3g}{flag}")
+
+
+def _bench_scenarios():
+    from bench.scenarios import load_scenarios
+    return sorted(load_scenarios())
+
+
+@pytest.mark.parametrize("name", _bench_scenarios())
+def test_named_scenario_convergence(name, rig):
+    """Every named scenario of bench/scenarios.toml (the ones the bench and its
+    references run): halving the default sub-step changes x < 0.1 um, p < 0.1 kPa."""
+    from bench.scenarios import get_scenario
+    sc = get_scenario(name)
+    P = rig.plant_vector()
+    n_sub = substeps(P, rig.Ts)
+    recs = [closed_loop.simulate(P, sc.controller_vector(rig), sc.trajectory_vector(),
+                                 sc.initial_state(P), 0, sc.n_samples(rig.Ts), rig.Ts, n)
+            for n in (n_sub, 2 * n_sub)]
+    dx = np.abs(recs[0][:, _COLS[0]] - recs[1][:, _COLS[0]]).max()
+    dp = np.abs(recs[0][:, _COLS[1:]] - recs[1][:, _COLS[1:]]).max()
+    assert dx < DX_MAX and dp < DP_MAX, f"{name}: |dx| = {dx * 1e6:.3g} um, |dp| = {dp / 1e3:.3g} kPa"
