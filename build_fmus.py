@@ -393,15 +393,25 @@ def postprocess(fmu, shim):
     return notes
 
 
+def package_files():
+    """The files of the bundled hydroservo package (no caches)."""
+    return sorted(p for p in PACKAGE.rglob("*") if p.is_file() and "__pycache__" not in p.parts)
+
+
+def digest_files(files, extra=()):
+    """SHA-256 over the files (path and content) and extra strings."""
+    h = hashlib.sha256()
+    for p in files:
+        h.update(str(Path(p).relative_to(ROOT)).encode())
+        h.update(Path(p).read_bytes())
+    for e in extra:
+        h.update(e.encode())
+    return h.hexdigest()
+
+
 def source_digest(model):
     """Digest of everything an FMU is built from (script, package, this file)."""
-    h = hashlib.sha256()
-    files = [SRC / f"{model}.py", Path(__file__).resolve()]
-    files += sorted(p for p in PACKAGE.rglob("*") if p.is_file() and "__pycache__" not in p.parts)
-    for p in files:
-        h.update(str(p.relative_to(ROOT)).encode())
-        h.update(p.read_bytes())
-    return h.hexdigest()
+    return digest_files([SRC / f"{model}.py", Path(__file__).resolve()] + package_files())
 
 
 def built_digest(fmu):
@@ -427,18 +437,23 @@ def build(models, out, quiet=False):
     copies, or build a modelDescription from a script module it had loaded
     before.
     """
+    return run_child(Path(__file__).resolve(), out, models, quiet)
+
+
+def run_child(script, out, models, quiet=False, extra_args=()):
+    """Run a build script with --json in a child process; its {model: problems}."""
     import json
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--out", str(out), "--json", *models]
+    cmd = [sys.executable, str(script), "--out", str(out), "--json", *extra_args, *models]
     if quiet:
         cmd.append("--quiet")
     proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, cwd=ROOT)
     lines = proc.stdout.splitlines()
-    if not quiet:
+    if not quiet and lines[:-1]:
         print("\n".join(lines[:-1]))
     try:
         return json.loads(lines[-1])
     except (IndexError, ValueError):
-        raise RuntimeError(f"build_fmus failed (exit status {proc.returncode})") from None
+        raise RuntimeError(f"{Path(script).name} failed (exit status {proc.returncode})") from None
 
 
 def _build_here(models, out, quiet=False):

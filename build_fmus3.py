@@ -55,7 +55,6 @@ its fmi3CompletedIntegratorStep never calls Python (the ME plant needs no
 step events: needsCompletedIntegratorStep=false).
 """
 import argparse
-import hashlib
 import io
 import json
 import re
@@ -67,6 +66,8 @@ import time
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
+
+from build_fmus import built_digest, digest_files, package_files, run_child
 
 ROOT = Path(__file__).resolve().parent
 SRC = ROOT / "fmu_src" / "fmi3"
@@ -377,30 +378,17 @@ def postprocess(fmu, shim, model):
 
 # --- freshness ------------------------------------------------------------------------
 def source_digest(model):
-    h = hashlib.sha256()
-    files = [SRC / f"{model}.py", SUPPORT, Path(__file__).resolve()]
-    files += sorted(p for p in PACKAGE.rglob("*") if p.is_file() and "__pycache__" not in p.parts)
-    for p in files:
-        h.update(str(p.relative_to(ROOT)).encode())
-        h.update(p.read_bytes())
+    """Digest of the script, its support module, the package, this file and pythonfmu3's version."""
     try:
-        h.update(pythonfmu3_version().encode())
+        extra = (pythonfmu3_version(),)
     except ImportError:
-        pass
-    return h.hexdigest()
+        extra = ()
+    return digest_files([SRC / f"{model}.py", SUPPORT, Path(__file__).resolve()] + package_files(), extra)
 
 
 def pythonfmu3_version():
     from importlib.metadata import version
     return version("pythonfmu3")
-
-
-def built_digest(fmu):
-    try:
-        with zipfile.ZipFile(fmu) as z:
-            return z.read("resources/BUILD_DIGEST.txt").decode().strip()
-    except (OSError, KeyError, zipfile.BadZipFile):
-        return None
 
 
 def is_fresh(model, out=DEFAULT_OUT):
@@ -411,19 +399,8 @@ def is_fresh(model, out=DEFAULT_OUT):
 def build(models=MODELS, out=DEFAULT_OUT, quiet=False, if_stale=False):
     """Build in a child process (pythonfmu3's builder imports the scripts by
     module name); returns {model: [problems]}."""
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--out", str(out), "--json", *models]
-    if quiet:
-        cmd.append("--quiet")
-    if if_stale:
-        cmd.append("--if-stale")
-    proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, cwd=ROOT)
-    lines = proc.stdout.splitlines()
-    if not quiet and lines[:-1]:
-        print("\n".join(lines[:-1]))
-    try:
-        return json.loads(lines[-1])
-    except (IndexError, ValueError):
-        raise RuntimeError(f"build_fmus3 failed (exit status {proc.returncode})") from None
+    return run_child(Path(__file__).resolve(), out, models, quiet,
+                     ["--if-stale"] if if_stale else [])
 
 
 def _build_here(models, out, quiet=False):
