@@ -85,6 +85,21 @@ def base_exponents(unit):
 
 
 # --- modelDescription rewrite --------------------------------------------------------
+def unit_definitions(root, units):
+    """A fresh <UnitDefinitions> for the units (SI base exponents where known);
+    any old one is removed from root.  The caller inserts it in schema order."""
+    old = root.find("UnitDefinitions")
+    if old is not None:
+        root.remove(old)
+    ud = ET.Element("UnitDefinitions")
+    for unit in units:
+        u = ET.SubElement(ud, "Unit", name=unit)
+        exps = base_exponents(unit)
+        if exps is not None and any(exps):
+            ET.SubElement(u, "BaseUnit", {k: str(e) for k, e in zip(("kg", "m", "s"), exps) if e})
+    return ud
+
+
 def rewrite_model_description(xml_bytes):
     """The fixed modelDescription.xml (bytes) and a list of what was changed."""
     root = ET.fromstring(xml_bytes)
@@ -112,16 +127,7 @@ def rewrite_model_description(xml_bytes):
             if unit not in units:
                 units.append(unit)
     # UnitDefinitions right after CoSimulation (schema order)
-    old = root.find("UnitDefinitions")
-    if old is not None:
-        root.remove(old)
-    ud = ET.Element("UnitDefinitions")
-    for unit in units:
-        u = ET.SubElement(ud, "Unit", name=unit)
-        exps = base_exponents(unit)
-        if exps is not None and any(exps):
-            attrs = {k: str(e) for k, e in zip(("kg", "m", "s"), exps) if e}
-            ET.SubElement(u, "BaseUnit", attrs)
+    ud = unit_definitions(root, units)
     root.insert(list(root).index(cs) + 1, ud)
     # ModelStructure
     ms = root.find("ModelStructure")

@@ -67,7 +67,7 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from build_fmus import built_digest, digest_files, package_files, run_child
+from build_fmus import built_digest, digest_files, package_files, run_child, unit_definitions
 
 ROOT = Path(__file__).resolve().parent
 SRC = ROOT / "fmu_src" / "fmi3"
@@ -82,15 +82,6 @@ COMMON_OPTIONS = dict(needsExecutionTool=False, canGetAndSetFMUState=True,
                       canSerializeFMUState=True)
 OPTIONS = {"HydraulicPlant3": dict(COMMON_OPTIONS, canHandleVariableCommunicationStepSize=True),
            "HydraulicPlantME": dict(COMMON_OPTIONS, needsCompletedIntegratorStep=False)}
-
-
-def _base_exponents(unit):
-    sys.path.insert(0, str(ROOT))
-    try:
-        from build_fmus import base_exponents
-    finally:
-        sys.path.remove(str(ROOT))
-    return base_exponents(unit)
 
 
 # --- modelDescription rewrite --------------------------------------------------------
@@ -117,15 +108,7 @@ def rewrite_model_description(xml_bytes, model):
                 raise ValueError(f"{model}: Float64 variable {sv.get('name')} has no unit")
             if unit not in units:
                 units.append(unit)
-    old = root.find("UnitDefinitions")
-    if old is not None:
-        root.remove(old)
-    ud = ET.Element("UnitDefinitions")
-    for unit in units:
-        u = ET.SubElement(ud, "Unit", name=unit)
-        exps = _base_exponents(unit)
-        if exps is not None and any(exps):
-            ET.SubElement(u, "BaseUnit", {k: str(e) for k, e in zip(("kg", "m", "s"), exps) if e})
+    ud = unit_definitions(root, units)
     # schema order: ModelExchange/CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories ...
     last = max(list(root).index(n) for n in root if n.tag in ("ModelExchange", "CoSimulation"))
     root.insert(last + 1, ud)
