@@ -252,19 +252,11 @@ class PlantBase3(Fmi3SlaveBase):
 
     @staticmethod
     def _fmu_state_to_bytes(state):
-        import json
-        return json.dumps(state, separators=(",", ":")).encode("utf-8")
+        return fs.state_to_bytes(state)
 
     @staticmethod
     def _fmu_state_from_bytes(data):
-        import json
-        try:
-            state = json.loads(data.decode("utf-8"))
-            if not isinstance(state, dict) or "pv" not in state:
-                raise ValueError("not an FMU state of the bench")
-            return state
-        except Exception as exc:
-            return {"invalid": f"cannot deserialize: {exc}"}
+        return fs.state_from_bytes(data, "pv")
 
     # --- to be implemented --------------------------------------------------------------
     def build(self):

@@ -167,6 +167,23 @@ def check_positive(source, **values):
             raise ParameterError(f"{_where(source)}{name} = {val!r} must be > 0")
 
 
+
+def state_to_bytes(state):
+    """A serialised FMU state: compact JSON (floats round-trip exactly)."""
+    return json.dumps(state, separators=(",", ":")).encode("utf-8")
+
+
+def state_from_bytes(data, key):
+    """The FMU state of :func:`state_to_bytes`, or {"invalid": reason} (``key``
+    is the entry every state of that FMU kind has)."""
+    try:
+        state = json.loads(data.decode("utf-8"))
+        if not isinstance(state, dict) or key not in state:
+            raise ValueError("not an FMU state of the bench")
+        return state
+    except Exception as exc:
+        return {"invalid": f"cannot deserialize: {exc}"}
+
 class _Real(Real):
     """pythonfmu's Real with a unit and exact (shortest round-trip) start."""
 
@@ -407,17 +424,11 @@ class SlaveBase(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_to_bytes(state):
-        return json.dumps(state, separators=(",", ":")).encode("utf-8")
+        return state_to_bytes(state)
 
     @staticmethod
     def _fmu_state_from_bytes(data):
-        try:
-            state = json.loads(data.decode("utf-8"))
-            if not isinstance(state, dict) or "v" not in state:
-                raise ValueError("not an FMU state of the bench")
-            return state
-        except Exception as exc:
-            return {"invalid": f"cannot deserialize: {exc}"}
+        return state_from_bytes(data, "v")
 
     # --- to be implemented ------------------------------------------------------
     def declare(self):
