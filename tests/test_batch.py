@@ -1,4 +1,4 @@
-"""Batch simulation (bench.batch) against the scalar loop and the FMUs; metrics."""
+"""Batch simulation (bench.sweep.batch) against the scalar loop and the FMUs; metrics."""
 import math
 import os
 from pathlib import Path
@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import batch as bt
+from bench.sweep import batch as bt
 from bench import metrics as mt
-from bench.scenarios import get_scenario
+from bench.experiment.scenarios import get_scenario
 from hydroservo import closed_loop
 from hydroservo import controller as ctl
 from hydroservo.errors import ParameterError
@@ -96,11 +96,12 @@ def test_targets():
 
 def test_batch_within_the_tube_of_the_fmus(rig):
     """The batch's nominal and a changed-rig case lie in the reference tube of
-    the FMU co-simulation (bench.master + bench.tube)."""
+    the FMU co-simulation (bench.fmi.master + bench.verify.tube)."""
     try:
-        from bench import master, tube
+        from bench.fmi import master
+        from bench.verify import tube
     except ImportError as exc:
-        pytest.skip(f"bench.master / bench.tube not available yet ({exc})")
+        pytest.skip(f"bench.fmi.master / bench.verify.tube not available yet ({exc})")
     fmu_dir = Path(os.environ.get("BENCH_FMU_DIR", master.DEFAULT_FMU_DIR))
     if master.stale_fmus(fmu_dir):
         pytest.skip(f"FMUs missing or stale in {fmu_dir}: run python build_fmus.py "

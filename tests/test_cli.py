@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import master
+from bench.fmi import master
 from bench.cli import main
-from bench.scenarios import load_scenarios
+from bench.experiment.scenarios import load_scenarios
 from bench.traces import REQUIRED, read_trace
 from hydroservo.rig import nominal_rig
 

@@ -144,7 +144,7 @@ def test_independent_example_is_named(tmp_path, capsys):
 
 def test_emulated_leakage_is_named(tmp_path):
     """An emulated rig with leakage (matched form), diagnosed from its trace files alone."""
-    from bench.blindtest import make_case
+    from bench.apps.blindtest import make_case
     from bench.diagnosis.diagnose import diagnose
     paths = make_case("leak", "leakage", 7, tmp_path / "case")
     res = diagnose([read_trace(p) for p in paths], nominal_rig())

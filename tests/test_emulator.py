@@ -15,7 +15,7 @@ from scipy.signal import cont2discrete, csd, welch
 
 from bench.emulator import (EFFECTS, RigEmulator, Sensors, apply_effects, check_effect,
                             parse_effects)
-from bench.scenarios import get_scenario
+from bench.experiment.scenarios import get_scenario
 from hydroservo import closed_loop
 from hydroservo import parameters as prm
 from hydroservo.chamber import bulk_modulus, volumes

@@ -6,8 +6,8 @@
 - HydraulicPlant3 gives the FMI 2.0 HydraulicPlant's numbers bit for bit;
 - HydraulicPlantME in fmpy's own CVode solver: stick/slip, breakaway and the
   end stops as state events, agreeing with the RK4 plant; in the closed loop
-  (trajectory and controller sampled at 500 Hz, bench.ssp.run_me_loop) the
-  result lies inside the reference tubes of bench/references;
+  (trajectory and controller sampled at 500 Hz, bench.interop.ssp.run_me_loop) the
+  result lies inside the reference tubes of bench/verify/references;
 - FMU state get/set/serialize; errors reach the caller as fmi3Error with the
   message; terminate returns OK; no crash at process exit.
 
@@ -29,9 +29,10 @@ fmpy = pytest.importorskip("fmpy")
 from fmpy import read_model_description, simulate_fmu  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
-from bench import master as M  # noqa: E402
-from bench import reference as R  # noqa: E402
-from bench import ssp, tube  # noqa: E402
+from bench.fmi import master as M  # noqa: E402
+from bench.verify import reference as R  # noqa: E402
+from bench.interop import ssp
+from bench.verify import tube  # noqa: E402
 from hydroservo.plant import Plant  # noqa: E402
 from hydroservo.rig import nominal_rig  # noqa: E402
 
@@ -82,7 +83,7 @@ def test_model_description_of_the_me_plant(fmus3):
     assert [u.variable.name for u in md.eventIndicators] == [
         "z_valve", "z_slip", "z_stop_lo", "z_stop_hi", "z_break_lo", "z_break_hi"]
     v = {x.name: x for x in md.modelVariables}
-    # the FMI 2.0 plant's parameter names (bench.master.plant_parameters applies)
+    # the FMI 2.0 plant's parameter names (bench.fmi.master.plant_parameters applies)
     for name in M.plant_parameters(M.experiment(ssp.experiment_of("force_sine_20hz").scenario)):
         if name != "n_sub":
             assert v[name].causality == "parameter", name
@@ -170,7 +171,7 @@ def test_me_end_stop(fmus3):
 @pytest.mark.parametrize("name,rtol", [(n, 1e-9) for n in ME_CASES]
                          + [("position_sine_8.5hz", 1e-5)])
 def test_me_plant_in_the_closed_loop_stays_in_the_reference_tube(name, rtol, fmus3, fmu_dir):
-    """rtol 1e-9 (bench.ssp.run_me_loop's default) and fmpy's default 1e-5."""
+    """rtol 1e-9 (bench.interop.ssp.run_me_loop's default) and fmpy's default 1e-5."""
     case = R.get_case(name)
     rec, stats = ssp.run_me_loop(case.scenario, fmus3["HydraulicPlantME"],
                                  controller=case.controller, rtol=rtol)

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from bench import master as M
+from bench.fmi import master as M
 
 TS = 0.002
 MODELS = ("HydraulicPlant", "HydraulicRig", "NonlinearController", "LinearController", "Trajectory")

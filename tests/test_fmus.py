@@ -620,7 +620,7 @@ def test_fmu_is_self_contained(fmus, tmp_path):
 
 # --- performance --------------------------------------------------------------------------------
 def test_loop_speed(open_fmu, capsys):
-    """The three-FMU loop (prepared ctypes arrays, as bench.master does)."""
+    """The three-FMU loop (prepared ctypes arrays, as bench.fmi.master does)."""
     traj = open_fmu("Trajectory").init()
     ctrl = open_fmu("NonlinearController").init()
     plant = open_fmu("HydraulicPlant").init()

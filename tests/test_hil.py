@@ -21,7 +21,7 @@ import pytest
 from bench.hil import dcp
 from bench.hil.dcp import Error, PduType, State
 from bench.hil.realtime import Pacer, Timing, realtime_priority
-from bench.hil.slave import InputChannel
+from bench.hil.plant_slave import InputChannel
 
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "build" / "fmus"
@@ -316,8 +316,8 @@ def slave(tmp_path_factory):
 
 
 def _run(slave, out=None, **kw):
-    from bench.hil.master import run_hil
-    from bench.scenarios import get_scenario
+    from bench.hil.controller_master import run_hil
+    from bench.experiment.scenarios import get_scenario
     logs = []
     with realtime_priority(RT):
         rec, rep = run_hil(get_scenario(SCENARIO), slave.addr, out=out, log=logs.append, **kw)
@@ -349,8 +349,8 @@ def _misses(rep, plant):
 
 
 def _experiment(duration):
-    from bench.master import experiment
-    from bench.scenarios import get_scenario
+    from bench.fmi.master import experiment
+    from bench.experiment.scenarios import get_scenario
     return experiment(get_scenario(SCENARIO), duration=duration)
 
 
@@ -367,7 +367,7 @@ def test_loopback_run_is_the_offline_cosimulation_with_its_misses(slave, tmp_pat
     """A 5 s real-time run equals, sample by sample, the offline co-simulation
     of the same FMUs in which the samples that missed their window (recorded
     by both sides) are held as they were in the run -- whatever the load."""
-    from bench.hil.master import replay_offline
+    from bench.hil.controller_master import replay_offline
     rec, rep, plant = _five_seconds(slave, tmp_path)
     off = replay_offline(rec, plant["applied"], _experiment(5.0))
     _assert_same(rec, off)
@@ -376,13 +376,13 @@ def test_loopback_run_is_the_offline_cosimulation_with_its_misses(slave, tmp_pat
 @NEEDS_FMUS
 def test_loopback_run_matches_the_offline_cosimulation(slave, tmp_path):
     """5 s in real time with nothing lost and no sample late: the offline
-    co-simulation (bench.master.run_fmus) within the csv-compare tube, in
+    co-simulation (bench.fmi.master.run_fmus) within the csv-compare tube, in
     fact to 1e-9.  A late sample is a one-sample delay, so the run must have
     none: up to four runs for one; if none, the machine did not give real
     time and this is skipped with the figures (the test above still holds)."""
-    from bench.master import run_fmus
-    from bench.scenarios import get_scenario
-    from bench.tube import compare_traces
+    from bench.fmi.master import run_fmus
+    from bench.experiment.scenarios import get_scenario
+    from bench.verify.tube import compare_traces
     runs = [r for r in _RUNS if _misses(r[1], r[2]) == 0]
     tries = [_misses(r[1], r[2]) for r in _RUNS]
     while not runs and len(tries) < 4:
@@ -418,7 +418,7 @@ def test_faults_are_counted_and_survived(slave):
     assert got["held"] >= got["lost"]
     assert plant["watchdog"]["trips"] == 0
     # and the run is the offline co-simulation with these misses
-    from bench.hil.master import replay_offline
+    from bench.hil.controller_master import replay_offline
     _assert_same(rec, replay_offline(rec, plant["applied"], _experiment(3.0)))
 
 
@@ -464,7 +464,7 @@ def test_watchdog_applies_the_failsafe_on_silence(slave):
 
 @NEEDS_FMUS
 def test_wrong_slave_is_refused_with_a_message(slave, tmp_path):
-    from bench.hil.master import HilError, slave_descriptions
+    from bench.hil.controller_master import HilError, slave_descriptions
     desc = slave_descriptions()[0]
     import uuid
     desc.uuid = uuid.UUID(int=desc.uuid.int ^ 1)
@@ -525,8 +525,8 @@ def test_vanishing_plant_ends_the_controller_run_cleanly(tmp_path):
 @NEEDS_FMUS
 def test_no_slave_is_a_clear_error():
     import socket
-    from bench.hil.master import HilError, run_hil
-    from bench.scenarios import get_scenario
+    from bench.hil.controller_master import HilError, run_hil
+    from bench.experiment.scenarios import get_scenario
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     addr = s.getsockname()

@@ -8,7 +8,7 @@ from bench.benchmarks.identification_bench import (benchmark_effects, constant_c
 from bench.identification import (IdentificationError, chamber_rows, identify_friction,
                                   identify_valve_and_beta, signals)
 from bench.recording import record_columns
-from bench.scenarios import Scenario
+from bench.experiment.scenarios import Scenario
 from hydroservo import controller as ctl
 from hydroservo.errors import BenchError
 from hydroservo.friction import slip_force

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import master as M
-from bench import ssp
+from bench.fmi import master as M
+from bench.interop import ssp
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ("HydraulicPlant", "HydraulicRig", "NonlinearController", "LinearController", "Trajectory")

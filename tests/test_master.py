@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import master
-from bench.scenarios import get_scenario
+from bench.fmi import master
+from bench.experiment.scenarios import get_scenario
 from hydroservo import controller as ctl
 from hydroservo import trajectory as traj
 from hydroservo.closed_loop import simulate

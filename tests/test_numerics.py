@@ -163,15 +163,15 @@ if __name__ == "__main__":
 
 
 def _bench_scenarios():
-    from bench.scenarios import load_scenarios
+    from bench.experiment.scenarios import load_scenarios
     return sorted(load_scenarios())
 
 
 @pytest.mark.parametrize("name", _bench_scenarios())
 def test_named_scenario_convergence(name, rig):
-    """Every named scenario of bench/scenarios.toml (the ones the bench and its
+    """Every named scenario of bench/experiment/scenarios.toml (the ones the bench and its
     references run): halving the default sub-step changes x < 0.1 um, p < 0.1 kPa."""
-    from bench.scenarios import get_scenario
+    from bench.experiment.scenarios import get_scenario
     sc = get_scenario(name)
     P = rig.plant_vector()
     n_sub = substeps(P, rig.Ts)

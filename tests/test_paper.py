@@ -9,7 +9,7 @@ import math
 
 import pytest
 
-from bench import paper
+from bench.apps.paper import run as paper
 from bench.cli import main
 
 
@@ -50,7 +50,7 @@ def test_piecewise_friction_estimate_lowers_2hz_error(res):
     rms = {fr: m(res, "rig", f"sine_2hz_{fr}", "rms_error") for fr in ("none", "coulomb", "table")}
     assert pk["table"] < 0.9 * pk["coulomb"] < 0.9 * pk["none"], pk
     assert rms["table"] < rms["coulomb"] < rms["none"], rms
-    # the table respects the observer limit that makes it usable (bench/paper.py)
+    # the table respects the observer limit that makes it usable (bench/apps/paper/run.py)
     assert res.identification.slope_number < paper.TABLE_SLOPE_LIMIT
 
 
@@ -115,9 +115,9 @@ def test_command_writes_report(tmp_path, capsys):
 
 
 def test_fmu_check_agrees_with_in_process():
-    from bench import master
+    from bench.fmi import master
     from hydroservo.rig import nominal_rig
-    from bench.scenarios import get_scenario
+    from bench.experiment.scenarios import get_scenario
     if master.stale_fmus(names=paper.FMU_CHECK_NAMES):
         pytest.skip("FMUs not built or out of date (python build_fmus.py)")
     fc = paper.check_fmus(nominal_rig(), get_scenario("position_sine_2hz"), lambda *a, **k: None)

@@ -1,10 +1,10 @@
-"""The reference solver (bench.reference) and the stored references."""
+"""The reference solver (bench.verify.reference) and the stored references."""
 import json
 
 import numpy as np
 import pytest
 
-from bench import reference as R
+from bench.verify import reference as R
 from hydroservo import plant
 from hydroservo.friction import mode_at_rest
 from hydroservo.parameters import A1, A2, STROKE

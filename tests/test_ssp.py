@@ -1,9 +1,9 @@
-"""SSP export (bench/ssp.py, python -m bench ssp) and the SSP run in libcosim and Ecos.
+"""SSP export (bench/interop/ssp.py, python -m bench ssp) and the SSP run in libcosim and Ecos.
 
-The SSP of a scenario must hold exactly the parameter values bench.master
+The SSP of a scenario must hold exactly the parameter values bench.fmi.master
 sets, in the subset fmpy, libcosim and Ecos accept; libcosim (libcosimpy)
 and Ecos (ecospy) run it in their Jacobi scheme, which the bench reproduces
-through fmpy (bench.ssp.run_jacobi): the traces must agree within 1e-9
+through fmpy (bench.interop.ssp.run_jacobi): the traces must agree within 1e-9
 relative (they agree bit for bit) and lie inside the csv-compare tube of the
 reference solution of the same (Jacobi) loop.
 """
@@ -16,8 +16,8 @@ from xml.etree import ElementTree as ET
 import numpy as np
 import pytest
 
-from bench import master as M
-from bench import ssp
+from bench.fmi import master as M
+from bench.interop import ssp
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "force_sine_20hz"          # 0.5 s, force law
@@ -103,7 +103,7 @@ def test_archive_layout_and_subset(system):
 
 
 def test_parameter_values_are_the_masters(system):
-    """Exactly the values bench.master sets (same mapping functions), bit for bit."""
+    """Exactly the values bench.fmi.master sets (same mapping functions), bit for bit."""
     path, exp = system
     root, _ = _ssd(path)
     expected = {"Trajectory": M.trajectory_parameters(exp),

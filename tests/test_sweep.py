@@ -1,10 +1,10 @@
-"""Sweeps (bench.sweep): Dask vs in-process, failures, interruption and resume."""
+"""Sweeps (bench.sweep.study): Dask vs in-process, failures, interruption and resume."""
 import math
 from pathlib import Path
 
 import pytest
 
-from bench import sweep as sw
+from bench.sweep import study as sw
 from bench.cli import main
 
 SPEC = """
@@ -201,7 +201,7 @@ values = [400.0, 500.0]
 
 
 def test_shipped_paper_spec():
-    spec = sw.load_spec(Path(sw.__file__).parent / "sweeps" / "paper_sensitivity.toml")
+    spec = sw.load_spec(Path(sw.__file__).parent / "specs" / "paper_sensitivity.toml")
     assert spec.design == "oat" and len(spec.cases()) == 17 * 4
     assert {p.target for p in spec.parameters} == {"model.c", "model.beta", "model.mass", "model.coulomb"}
 

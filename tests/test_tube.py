@@ -1,4 +1,4 @@
-"""Tube comparison (bench.tube): the math on synthetic signals, its teeth on
+"""Tube comparison (bench.verify.tube): the math on synthetic signals, its teeth on
 the closed loop, and the scenario check in process and through the FMUs."""
 import os
 import subprocess
@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import reference as R
-from bench import tube
+from bench.verify import reference as R
+from bench.verify import tube
 from hydroservo import closed_loop
 from hydroservo.rig import nominal_rig
 
@@ -190,13 +190,13 @@ def _fmus_present():
 
 def _master_present():
     try:
-        import bench.master  # noqa: F401
+        import bench.fmi.master  # noqa: F401
     except ImportError:
         return False
-    return hasattr(bench.master, "run_fmus")
+    return hasattr(bench.fmi.master, "run_fmus")
 
 
-@pytest.mark.skipif(not _master_present(), reason="bench.master (the fmpy master) is not there yet")
+@pytest.mark.skipif(not _master_present(), reason="bench.fmi.master (the fmpy master) is not there yet")
 @pytest.mark.skipif(not _fmus_present(), reason=f"no FMUs in {FMU_DIR} (run build_fmus.py)")
 def test_fmu_run_passes_fast_subset():
     # a fresh process: pythonfmu FMUs share one interpreter per process

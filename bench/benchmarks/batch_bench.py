@@ -4,7 +4,7 @@
         [--batch 64 256] [--repeats 5] [--threads N] [--json FILE]
 
 Runs the nominal closed loop of a scenario for a batch of K identical cases
-through :meth:`bench.batch.Batch.run` (hydroservo.closed_loop.simulate_batch,
+through :meth:`bench.sweep.batch.Batch.run` (hydroservo.closed_loop.simulate_batch,
 numba prange over the cases, n_sub = hydroservo.plant.substeps sub-steps per
 sample).  One warm-up call first (compilation or cache load excluded), then
 the median of ``repeats`` timed calls.  Figure: K * duration / median wall
@@ -31,8 +31,8 @@ def measure(scenario_name="position_sine_4hz", batches=(64, 256), repeats=5, thr
     from hydroservo import closed_loop
     from hydroservo.rig import nominal_rig
 
-    from bench.batch import make_batch
-    from bench.scenarios import get_scenario
+    from bench.sweep.batch import make_batch
+    from bench.experiment.scenarios import get_scenario
 
     if threads:
         numba.set_num_threads(int(threads))

@@ -36,7 +36,7 @@ from hydroservo.rig import nominal_rig
 
 from bench.emulator import EFFECTS, RigEmulator, Sensors
 from bench.identification import identify_friction, identify_valve_and_beta, signals, table_eval
-from bench.scenarios import Scenario, get_scenario
+from bench.experiment.scenarios import Scenario, get_scenario
 
 #: The known parameter errors of the benchmark rig.
 PARAMETER_ERROR = dict(c_scale=0.85, c_skew=1.1, beta_scale=0.8, mass_scale=1.0, coulomb_scale=1.0)

@@ -15,7 +15,7 @@ def add_arguments(p):
 def run(args):
     from hydroservo.errors import BenchError
 
-    from bench.blindtest import CLASSES, blindtest
+    from bench.apps.blindtest import CLASSES, blindtest
 
     classes = CLASSES
     if args.classes:

@@ -1,5 +1,5 @@
 """python -m bench check: run the scenarios through the FMUs and tube-check
-every stored variable against its reference (bench/references)."""
+every stored variable against its reference (bench/verify/references)."""
 
 NAME = "check"
 HELP = ("run every scenario that has a reference through the FMUs (fmpy) and compare "
@@ -17,7 +17,7 @@ def add_arguments(p):
     p.add_argument("--in-process", action="store_true",
                    help="run hydroservo.closed_loop.simulate instead of the FMUs")
     p.add_argument("--fmu-dir", default=None, help="directory of the FMUs (default build/fmus)")
-    p.add_argument("--dir", default=None, help="reference directory (default bench/references)")
+    p.add_argument("--dir", default=None, help="reference directory (default bench/verify/references)")
     p.add_argument("--failures-only", action="store_true", help="print only the failing rows")
     p.add_argument("--rel-tol", type=float, default=None,
                    help="relative tube tolerance in time and value (default 0.002, csv-compare); "
@@ -55,8 +55,8 @@ def run(args):
 
     from hydroservo.errors import BenchError
 
-    from bench import reference as R
-    from bench import tube
+    from bench.verify import reference as R
+    from bench.verify import tube
 
     directory = Path(args.dir) if args.dir else R.REFERENCE_DIR
     stored = R.stored_references(directory)
@@ -77,14 +77,14 @@ def run(args):
         label = "in-process RK4 (hydroservo.closed_loop.simulate)"
     else:
         try:
-            from bench import master  # noqa: F401  (written alongside; import lazily)
+            from bench.fmi import master  # noqa: F401  (written alongside; import lazily)
         except ImportError as exc:
-            raise BenchError(f"bench.master is not available ({exc}); use --in-process") from None
+            raise BenchError(f"bench.fmi.master is not available ({exc}); use --in-process") from None
         fmu_dir = args.fmu_dir
 
         def runner(case):
             return tube.fmu_runner(case, fmu_dir)
-        label = f"FMUs via fmpy (bench.master, {fmu_dir or 'build/fmus'})"
+        label = f"FMUs via fmpy (bench.fmi.master, {fmu_dir or 'build/fmus'})"
     print(f"checking {len(names)} reference(s) against {label}", flush=True)
     rel_tol = tube.REL_TOL if args.rel_tol is None else args.rel_tol
     if not rel_tol >= 0:

@@ -49,7 +49,7 @@ def add_arguments(p):
     g.add_argument("--describe", default=None, help="write the DCP slave description XML here")
     g.add_argument("--record-steps", action="store_true",
                    help="put the index of the command applied at every step into the report "
-                        "(for bench.hil.master.replay_offline)")
+                        "(for bench.hil.controller_master.replay_offline)")
     g = p.add_argument_group("controller")
     g.add_argument("--scenario", default="position_sine_2hz", help="scenario name (python -m bench list)")
     g.add_argument("--duration", type=float, default=None, help="seconds to run (default: the scenario's)")
@@ -118,7 +118,7 @@ def run(args):
 
 def run_plant(args):
     import sys
-    from bench.hil.slave import PlantSlave, open_plant_model, DEFAULT_WINDOW
+    from bench.hil.plant_slave import PlantSlave, open_plant_model, DEFAULT_WINDOW
     from hydroservo.errors import BenchError
     bind = _addr(args.bind or DEFAULT_ADDR, "--bind")
     model = open_plant_model(args.role, args.fmu_dir, args.backend)
@@ -140,8 +140,8 @@ def run_plant(args):
 
 def run_controller(args):
     from hydroservo.errors import BenchError
-    from bench.hil.master import DEFAULT_WINDOW, format_report, run_hil
-    from bench.scenarios import get_scenario
+    from bench.hil.controller_master import DEFAULT_WINDOW, format_report, run_hil
+    from bench.experiment.scenarios import get_scenario
     if not args.out:
         raise BenchError("hil controller: --out DIR is required")
     plant = _addr(args.plant, "--plant")

@@ -9,7 +9,7 @@ def add_arguments(p):
 
 
 def run(args):
-    from bench.scenarios import load_scenarios
+    from bench.experiment.scenarios import load_scenarios
 
     scenarios = load_scenarios()
     width = max(len(n) for n in scenarios)

@@ -31,7 +31,7 @@ def add_arguments(p):
 def run(args):
     from pathlib import Path
 
-    from bench import paper
+    from bench.apps.paper import run as paper
     from bench.emulator import parse_effects
 
     out = Path(args.out) if args.out else paper.DEFAULT_OUT

@@ -15,8 +15,8 @@ def add_arguments(p):
 def run(args):
     import json
 
-    from bench import master
-    from bench.perf import measure, report
+    from bench.fmi import master
+    from bench.benchmarks.perf import measure, report
     from hydroservo.errors import BenchError
     from hydroservo.rig import load_rig
 

@@ -37,7 +37,7 @@ def run(args):
 
     from bench.emulator import RigEmulator, Sensors, parse_effects
     from bench.recording import write_record
-    from bench.scenarios import get_scenario
+    from bench.experiment.scenarios import get_scenario
 
     if args.list_effects:
         list_effects()

@@ -10,7 +10,7 @@ def add_arguments(p):
                    help="recompute and store the references (all, or those of --only)")
     p.add_argument("--only", action="append", default=None, metavar="NAME",
                    help="only this reference (repeatable); names as listed")
-    p.add_argument("--dir", default=None, help="reference directory (default: bench/references)")
+    p.add_argument("--dir", default=None, help="reference directory (default: bench/verify/references)")
 
 
 def _age(seconds):
@@ -27,7 +27,7 @@ def _list(directory, only):
     import json
     import time
 
-    from bench import reference as R
+    from bench.verify import reference as R
     known = R.cases()
     stored = R.stored_references(directory)
     names = only or list(dict.fromkeys(list(known) + stored))
@@ -62,7 +62,7 @@ def run(args):
     import json
     from pathlib import Path
 
-    from bench import reference as R
+    from bench.verify import reference as R
 
     directory = Path(args.dir) if args.dir else R.REFERENCE_DIR
     if not args.regenerate:

@@ -23,8 +23,8 @@ def add_arguments(p):
 def run(args):
     from pathlib import Path
 
-    from bench import master
-    from bench.scenarios import get_scenario
+    from bench.fmi import master
+    from bench.experiment.scenarios import get_scenario
     from bench.traces import write_trace
     from hydroservo.rig import load_rig
 

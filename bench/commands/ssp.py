@@ -1,5 +1,5 @@
 """python -m bench ssp: a scenario as an SSP 1.0 system (SystemStructure.ssd +
-resources/*.fmu) for other FMI tools (libcosim, Ecos, fmpy); see bench/ssp.py."""
+resources/*.fmu) for other FMI tools (libcosim, Ecos, fmpy); see bench/interop/ssp.py."""
 NAME = "ssp"
 HELP = ("write a scenario's FMUs, connections and parameter values as an SSP 1.0 file "
         "(libcosim/Ecos/fmpy subset); --run also runs it in libcosim and compares")
@@ -25,7 +25,9 @@ def add_arguments(p):
 def run(args):
     from hydroservo.errors import BenchError
 
-    from bench import master, ssp
+    from bench.fmi import master
+
+    from bench.interop import ssp
 
     path, exp = ssp.write_ssp(args.scenario, args.out, rig=args.rig, controller=args.controller,
                               friction=args.friction, duration=args.duration,

@@ -1,11 +1,11 @@
-"""python -m bench sweep: a parameter study from a TOML spec (bench.sweep)."""
+"""python -m bench sweep: a parameter study from a TOML spec (bench.sweep.study)."""
 
 NAME = "sweep"
 HELP = "run a parameter study (TOML spec) on a Dask cluster; results.csv, figures, report.md"
 
 
 def add_arguments(p):
-    p.add_argument("spec", help="sweep spec TOML (e.g. bench/sweeps/paper_sensitivity.toml)")
+    p.add_argument("spec", help="sweep spec TOML (e.g. bench/sweep/specs/paper_sensitivity.toml)")
     p.add_argument("--out", required=True, help="output directory (results.csv, figures, report.md)")
     p.add_argument("--scheduler", default=None,
                    help="address of a running dask scheduler, e.g. tcp://HOST:8786 "
@@ -22,7 +22,7 @@ def add_arguments(p):
 def run(args):
     from hydroservo.errors import BenchError
 
-    from bench.sweep import load_spec, run_sweep, summary_line
+    from bench.sweep.study import load_spec, run_sweep, summary_line
 
     if args.chunk is not None and args.chunk < 1:
         raise BenchError(f"sweep: --chunk {args.chunk} must be >= 1")

@@ -5,9 +5,9 @@
 - :mod:`bench.hil.dcp`: the DCP 1.0 subset (PDUs, slave description XML from
   an FMU's model description, slave state machine), the UDP link and the
   seeded fault injector;
-- :mod:`bench.hil.slave`: the plant side (HydraulicPlant / HydraulicRig FMU as
+- :mod:`bench.hil.plant_slave`: the plant side (HydraulicPlant / HydraulicRig FMU as
   a DCP slave, watchdog and fail-safe, the HIL timing convention);
-- :mod:`bench.hil.master`: the controller side (Trajectory + controller FMUs
+- :mod:`bench.hil.controller_master`: the controller side (Trajectory + controller FMUs
   as the DCP master), the trace and timing report, :func:`replay_offline`.
 
 Command line: ``python -m bench hil plant|rig|controller`` (bench/commands/hil.py);

@@ -78,7 +78,7 @@ one) is a retransmission: the slave sends its last response again.
 Operating mode: soft real time (SRT): the slave steps on its own clock and
 a missed deadline is counted, not fatal.
 
-How the bench uses it (bench.hil.slave / bench.hil.master):
+How the bench uses it (bench.hil.plant_slave / bench.hil.controller_master):
 
 - one UDP socket per side carries control and data PDUs; the master
   registers with the slave's control address, configures the slave's output

@@ -2,7 +2,7 @@
 controller FMUs, paced at 500 Hz against a remote plant slave.
 
 ``python -m bench hil controller --plant HOST:PORT --scenario NAME
---duration S --out DIR`` registers with the slave (:mod:`bench.hil.slave`),
+--duration S --out DIR`` registers with the slave (:mod:`bench.hil.plant_slave`),
 configures it through the DCP control PDUs (data ids, steps, time
 resolution, network information, the plant's parameters of the scenario),
 initialises it, runs it, and closes the loop in real time:
@@ -16,7 +16,7 @@ initialises it, runs it, and closes the loop in real time:
 
 Row k of the trace holds the plant's samples at t_k and u_k (the offline
 convention of docs/INTERFACES.md), so with no loss the trace is the offline
-co-simulation (:func:`bench.master.run_fmus`) of the same scenario.
+co-simulation (:func:`bench.fmi.master.run_fmus`) of the same scenario.
 
 A sample that misses its window is a one-sample delay of that y (here) or
 u (at the plant); both sides record them (``y_age`` in the trace, the
@@ -46,10 +46,10 @@ import numpy as np
 
 from hydroservo.errors import BenchError
 
-from . import dcp
-from .dcp import Error, PduType, State
-from .realtime import Pacer, Timing, format_summary, lateness_histogram, quiet_gc
-from .slave import InputChannel
+from bench.hil import dcp
+from bench.hil.dcp import Error, PduType, State
+from bench.hil.realtime import Pacer, Timing, format_summary, lateness_histogram, quiet_gc
+from bench.hil.plant_slave import InputChannel
 
 #: Data ids of the two directions.
 DATA_COMMAND, DATA_SENSORS = 1, 2
@@ -71,12 +71,12 @@ class HilError(BenchError):
 # --- the controller side's models ----------------------------------------------------
 
 class FmuControllerSide:
-    """Trajectory + controller FMU (bench.master.FmuUnit), stepped by the master."""
+    """Trajectory + controller FMU (bench.fmi.master.FmuUnit), stepped by the master."""
 
     backend = "fmu"
 
     def __init__(self, exp, fmu_dir=None):
-        from bench.master import (CONTROLLER_IO, FmuUnit, controller_parameters, fmu_path,
+        from bench.fmi.master import (CONTROLLER_IO, FmuUnit, controller_parameters, fmu_path,
                                   trajectory_parameters, TRAJ_OUTPUTS)
         self.exp = exp
         self.units = []
@@ -218,10 +218,10 @@ def slave_descriptions(fmu_dir=None, backend="fmu", path=None):
             return [dcp.parse_slave_description(text)]
         except ValueError as exc:
             raise BenchError(f"{path}: {exc}") from None
-    from .slave import CorePlantModel, FmuPlantModel
+    from bench.hil.plant_slave import CorePlantModel, FmuPlantModel
     if backend == "core":
         return [CorePlantModel().description(500.0, "", 0)]
-    from bench.master import DEFAULT_FMU_DIR
+    from bench.fmi.master import DEFAULT_FMU_DIR
     d = Path(fmu_dir) if fmu_dir else DEFAULT_FMU_DIR
     out = []
     for name in ("HydraulicPlant", "HydraulicRig"):
@@ -390,7 +390,7 @@ class HilMaster:
         self.request(PduType.STC_send_outputs, State.CONFIGURED, state_id=State.INITIALIZED)
 
     def plant_parameters(self):
-        from bench.master import plant_parameters
+        from bench.fmi.master import plant_parameters
         return plant_parameters(self.exp)
 
     # -- the run
@@ -580,7 +580,7 @@ def run_hil(scenario, plant, out=None, duration=None, controller=None, friction=
             mute_after=None, spin_ns=None):
     """One HIL run; returns (Record, report).  Writes the trace and the
     timing report into ``out`` if given (also after a peer vanished)."""
-    from bench.master import Record, experiment
+    from bench.fmi.master import Record, experiment
     exp = experiment(scenario, rig, controller, friction, duration)
     descs = slave_descriptions(fmu_dir, backend, slave_description)
     side = (CoreControllerSide if backend == "core" else FmuControllerSide)(exp, fmu_dir)
@@ -641,13 +641,13 @@ def replay_offline(rec, applied, exp=None, fmu_dir=None, plant_fmu="HydraulicPla
     output the HIL master used (``y_age`` of the record) and plant step k
     applies the command the slave applied (``applied``, the slave's
     ``--record-steps`` report: command index, -1 fail-safe, -2 none yet).
-    With no miss it is :func:`bench.master.run_fmus`; with misses it must
+    With no miss it is :func:`bench.fmi.master.run_fmus`; with misses it must
     still give the HIL run's numbers exactly.  Returns an array like the
     record's data (without y_age)."""
-    from bench.master import experiment, fmu_path, plant_parameters
-    from .slave import FmuPlantModel
+    from bench.fmi.master import experiment, fmu_path, plant_parameters
+    from bench.hil.plant_slave import FmuPlantModel
     if exp is None:
-        raise ValueError("replay_offline needs the experiment (bench.master.experiment)")
+        raise ValueError("replay_offline needs the experiment (bench.fmi.master.experiment)")
     n = len(rec)
     age = np.asarray(rec["y_age"], dtype=int)
     plant = FmuPlantModel(plant_fmu, fmu_path(plant_fmu, fmu_dir))

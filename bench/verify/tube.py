@@ -37,7 +37,7 @@ alone, up to the predictability horizon.
 Runs that are not reproducible to the end (a position loop hunting in
 stick-slip at rest is exponentially sensitive: a 1 mPa change of an initial
 pressure grows to 0.1 MPa within a second) carry a horizon in their
-reference (``predictable_until``, see :func:`bench.reference.predictability`):
+reference (``predictable_until``, see :func:`bench.verify.reference.predictability`):
 :func:`check_trace` applies the tube up to it, and after it only a loose
 tube on x and v (+-LOOSE_WINDOW s, LOOSE_FACTOR x dy).
 """
@@ -202,7 +202,7 @@ def compare_traces(ref, cand, variables=None, rel_t=REL_TOL, rel_v=REL_TOL, floo
 
 
 # ----------------------------------------------------------------------------- scenarios
-#: After a reference's predictability horizon (see bench.reference.predictability)
+#: After a reference's predictability horizon (see bench.verify.reference.predictability)
 #: the loop is not reproducible point by point: only these variables are
 #: checked there, with a loose tube of +-LOOSE_WINDOW s and LOOSE_FACTOR x dy.
 LOOSE_VARIABLES = ("x", "v")
@@ -225,7 +225,7 @@ class CheckResult:
 
 def check_trace(ref, trace, rel_tol=REL_TOL):
     """Tube checks of a candidate trace (``{name: array}`` with ``time``)
-    against a stored :class:`bench.reference.Reference`: list of CheckResult.
+    against a stored :class:`bench.verify.reference.Reference`: list of CheckResult.
 
     Up to the reference's ``predictable_until`` (all of it when that is
     null) every stored variable gets the csv-compare tube; after it x and v
@@ -258,7 +258,7 @@ def check_trace(ref, trace, rel_tol=REL_TOL):
 
 
 def _trace_from_record(rec, columns):
-    from .reference import RECORD_COLUMN, STORED
+    from bench.verify.reference import RECORD_COLUMN, STORED
     idx = {c: i for i, c in enumerate(columns)}
     out = {"time": rec[:, idx["time"]]}
     for v in STORED:
@@ -270,13 +270,13 @@ def _trace_from_record(rec, columns):
 def in_process_runner(case):
     """Run a reference case on hydroservo.closed_loop.simulate (RK4, nominal rig)."""
     from hydroservo import closed_loop
-    from .reference import run_rk4
+    from bench.verify.reference import run_rk4
     return _trace_from_record(run_rk4(case.setup()), closed_loop.COLUMNS)
 
 
 def fmu_runner(case, fmu_dir=None):
-    """Run a reference case through the FMUs with bench.master (fmpy)."""
-    from . import master
+    """Run a reference case through the FMUs with bench.fmi.master (fmpy)."""
+    from bench.fmi import master
     rec = master.run_fmus(case.scenario, controller=case.controller, fmu_dir=fmu_dir)
     return {"time": np.asarray(rec["time"]), **{v: np.asarray(rec[v]) for v in
                                                 ("x", "v", "p1", "p2", "F", "u")}}
@@ -286,7 +286,7 @@ def check_scenarios(names=None, runner=in_process_runner, directory=None, progre
                     rel_tol=REL_TOL):
     """Run every named reference case (default: all stored) with ``runner``
     (a callable Case -> trace dict) and tube-check it: list of CheckResult."""
-    from . import reference as refmod
+    from bench.verify import reference as refmod
     directory = refmod.REFERENCE_DIR if directory is None else directory
     stored = refmod.stored_references(directory)
     names = stored if names is None else list(names)

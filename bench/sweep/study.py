@@ -4,7 +4,7 @@ A sweep runs every *scenario* of the spec for every *point* of its design
 (a point is a set of parameter values) and computes the spec's *metrics*
 (:mod:`bench.metrics`) for each case (scenario, point).  Cases are grouped
 into chunks of one scenario; a chunk is one task that runs
-:func:`bench.batch.make_batch` / :meth:`bench.batch.Batch.run`, i.e. one
+:func:`bench.sweep.batch.make_batch` / :meth:`bench.sweep.batch.Batch.run`, i.e. one
 ``simulate_batch`` call of the physics core.  Tasks run on a
 dask.distributed cluster (a LocalCluster of worker processes by default, or
 an existing scheduler) or in process.
@@ -23,12 +23,12 @@ When every case has a row, :func:`write_report` draws the sensitivity
 figures (tornado plot of the metric change for the -/+ perturbation of each
 parameter, metric against each parameter) and writes ``DIR/report.md``.
 
-Spec layout (see ``bench/sweeps/paper_sensitivity.toml``)::
+Spec layout (see ``bench/sweep/specs/paper_sensitivity.toml``)::
 
     [sweep]
     name = "..."              # optional; description = "..."
     design = "oat"            # "oat" (one at a time), "grid", "monte_carlo"
-    scenarios = ["position_sine_2hz", ...]   # names of bench/scenarios.toml
+    scenarios = ["position_sine_2hz", ...]   # names of bench/experiment/scenarios.toml
     metrics = ["peak_error", "rms_error"]    # names of bench.metrics.METRICS
     settle = 0.5              # s left out of errors and sine fits (default 0)
     levels = [-0.2, 0.2]      # oat: changes of each parameter (default +-20 %)
@@ -42,7 +42,7 @@ Spec layout (see ``bench/sweeps/paper_sensitivity.toml``)::
     friction = "coulomb"      # … and friction estimate
 
     [[parameter]]
-    target = "model.c"        # bench.batch target: plant.NAME, model.NAME, gain.NAME, groups
+    target = "model.c"        # bench.sweep.batch target: plant.NAME, model.NAME, gain.NAME, groups
     label = "valve coefficients c1..c4"     # optional
     relative = true           # values are fractional changes of the nominal (default);
                               # false: absolute SI values
@@ -69,9 +69,9 @@ import numpy as np
 from hydroservo.errors import BenchError
 from hydroservo.rig import load_rig
 
-from . import batch as bt
-from . import metrics as mt
-from .scenarios import load_scenarios
+from bench.sweep import batch as bt
+from bench import metrics as mt
+from bench.experiment.scenarios import load_scenarios
 
 #: Fixed leading and trailing columns of results.csv.
 LEAD = ("case_id", "scenario", "point", "label")

@@ -28,10 +28,10 @@ solutions agree to the end, however accurate.  :func:`predictability`
 finds the instant from which two independent pairs of solutions (Radau at
 rtol 1e-10 vs 1e-8, RK4 at n_sub vs 2*n_sub) part by more than a tenth of
 the tube; it is stored as ``predictable_until`` and the tube check is
-strict only up to it (:mod:`bench.tube`).
+strict only up to it (:mod:`bench.verify.tube`).
 
 References are stored in the fmi-cross-check layout under
-``bench/references/``: ``<name>_ref.csv`` (time and :data:`STORED`
+``bench/verify/references/``: ``<name>_ref.csv`` (time and :data:`STORED`
 columns), ``<name>_ref.opt`` (StartTime, StopTime, StepSize, RelTol),
 ``<name>_ref.json`` (master scheme, solver, tolerances, rig, scenario) and,
 for scenarios driven by an external command signal, ``<name>_in.csv``.
@@ -54,7 +54,7 @@ from hydroservo.parameters import A1, A2, STROKE, U_MAX
 from hydroservo.rig import nominal_rig
 from hydroservo.trajectory import evaluate
 
-from .scenarios import load_scenarios
+from bench.experiment.scenarios import load_scenarios
 
 #: Directory of the stored references.
 REFERENCE_DIR = Path(__file__).with_name("references")
@@ -462,7 +462,7 @@ def first_divergence(ref_vars, a_vars, b_vars, time, fraction=HORIZON_FRACTION):
     """First time at which traces a and b differ by more than ``fraction`` of
     the tube half-width of the reference, in any stored variable (None: never).
     Returns (time, variable)."""
-    from .tube import FLOORS, REL_TOL
+    from bench.verify.tube import FLOORS, REL_TOL
     best = (None, None)
     for v in STORED:
         dy = REL_TOL * float(np.ptp(ref_vars[v])) + FLOORS[v]

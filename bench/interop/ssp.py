@@ -14,16 +14,16 @@ libcosim and Ecos all accept (shared/notes/fmi.md):
 - the parameter values inline and named (``ParameterBinding`` /
   ``ParameterValues`` / ``ssv:ParameterSet name="bench"``, one name for all
   components: Ecos applies a named set across the system), *exactly* the values
-  :mod:`bench.master` sets for the scenario: they come from
-  :func:`bench.master.plant_parameters`, :func:`~bench.master.controller_parameters`
-  and :func:`~bench.master.trajectory_parameters` of the same
-  :class:`~bench.master.Experiment` (written with ``repr``, so they
+  :mod:`bench.fmi.master` sets for the scenario: they come from
+  :func:`bench.fmi.master.plant_parameters`, :func:`~bench.fmi.master.controller_parameters`
+  and :func:`~bench.fmi.master.trajectory_parameters` of the same
+  :class:`~bench.fmi.master.Experiment` (written with ``repr``, so they
   round-trip bit for bit; Integer parameters as ``ssv:Integer``);
 - a ``DefaultExperiment`` with start and stop time and the OSP annotation
   ``<osp:FixedStepAlgorithm baseStepSize="0.002"/>`` (libcosim's and Ecos's
   fixed step; the step is the rig's Ts).
 
-Master schemes.  The bench's own master (:mod:`bench.master`, docs/INTERFACES.md)
+Master schemes.  The bench's own master (:mod:`bench.fmi.master`, docs/INTERFACES.md)
 is Gauss-Seidel: trajectory -> controller -> plant, the command u_k computed
 from the samples at t_k reaches the plant in the same step.  libcosim's
 ``fixed_step_algorithm`` (libcosim ``src/cosim/algorithm/fixed_step_algorithm.cpp``
@@ -56,7 +56,7 @@ bench's Radau reference solver), for tube checks of these runs: the stored
 references are Gauss-Seidel.
 
 Records: row k holds the samples at t_k (plant outputs, references) and the
-controller's outputs computed from them (u_k ...), as in bench.master; in
+controller's outputs computed from them (u_k ...), as in bench.fmi.master; in
 the Jacobi scheme the plant applied u_{k-1} over [t_k, t_k+1).
 
 Also here, as the other way of running the plant outside the bench's
@@ -75,7 +75,7 @@ import numpy as np
 
 from hydroservo.errors import BenchError
 
-from . import master as M
+from bench.fmi import master as M
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -170,7 +170,7 @@ def system_description(exp, fmus, name=None):
             v = variables.get(pname)
             if v is None:
                 if val == 0 and pname in ("u_prbs", "u_prbs_dt"):
-                    continue  # as bench.master: an older FMU without the feature
+                    continue  # as bench.fmi.master: an older FMU without the feature
                 raise BenchError(f"{fmus[model]}: FMU {model} has no parameter '{pname}'")
             p = ET.SubElement(plist, _q("ssv", "Parameter"), {"name": pname})
             if v.type == "Real":
@@ -216,11 +216,11 @@ def write_ssp(scenario, out, rig=None, controller=None, friction=None, duration=
 
 
 def experiment_of(scenario, rig=None, controller=None, friction=None, duration=None):
-    """An :class:`bench.master.Experiment` from a scenario name, Scenario or Experiment."""
+    """An :class:`bench.fmi.master.Experiment` from a scenario name, Scenario or Experiment."""
     if isinstance(scenario, M.Experiment):
         return scenario
     if isinstance(scenario, str):
-        from .scenarios import get_scenario
+        from bench.experiment.scenarios import get_scenario
         scenario = get_scenario(scenario)
     return M.experiment(scenario, rig, controller, friction, duration)
 
@@ -249,8 +249,8 @@ def _clock(n, Ts, clock):
 def run_jacobi(scenario, rig=None, controller=None, friction=None, duration=None, fmu_dir=None,
                clock="libcosim"):
     """The experiment through the FMUs with fmpy in libcosim's Jacobi scheme
-    (see the module docstring); returns a :class:`bench.master.Record` with the
-    columns of :func:`bench.master.run_fmus`.  ``clock`` "libcosim" passes
+    (see the module docstring); returns a :class:`bench.fmi.master.Record` with the
+    columns of :func:`bench.fmi.master.run_fmus`.  ``clock`` "libcosim" passes
     libcosim's step times and sizes, "ecos" Ecos's (t_k+1 = t_k + Ts
     accumulated in double, h = Ts); Ecos's fixed-step algorithm is the same
     Jacobi scheme."""
@@ -394,7 +394,7 @@ def _real_samples(obs, slave, vr, count):
 
 
 def libcosim_record(ssp, exp):
-    """A :class:`bench.master.Record` (the layout of :func:`run_jacobi`) from a
+    """A :class:`bench.fmi.master.Record` (the layout of :func:`run_jacobi`) from a
     libcosim run of the SSP written for ``exp``.
 
     libcosim's observer samples every output after initialisation (step 0,
@@ -424,7 +424,7 @@ def libcosim_record(ssp, exp):
 
 
 def ecos_record(ssp, exp):
-    """A :class:`bench.master.Record` (the layout of :func:`run_jacobi`) from an
+    """A :class:`bench.fmi.master.Record` (the layout of :func:`run_jacobi`) from an
     Ecos (ecospy) run of the SSP written for ``exp``: init with the parameter
     set :data:`PARAMETER_SET`, then n single steps, reading every output
     after each (the controller's outputs of the step at t_k go to row k)."""
@@ -463,7 +463,7 @@ def ecos_record(ssp, exp):
 
 
 def relative_difference(a, b, columns=None, rows=None):
-    """{column: max |a - b| / max(|a|, |b|)} (bench.master.compare) over ``rows``."""
+    """{column: max |a - b| / max(|a|, |b|)} (bench.fmi.master.compare) over ``rows``."""
     if rows is not None:
         a = M.Record(a.columns, a.data[rows], a.meta)
         b = M.Record(b.columns, b.data[rows], b.meta)
@@ -471,7 +471,7 @@ def relative_difference(a, b, columns=None, rows=None):
 
 
 def trace_of(record):
-    """{name: array} with time and the stored reference variables (for bench.tube)."""
+    """{name: array} with time and the stored reference variables (for bench.verify.tube)."""
     return {"time": np.asarray(record["time"]),
             **{v: np.asarray(record[v]) for v in ("x", "v", "p1", "p2", "F", "u")}}
 
@@ -479,12 +479,12 @@ def trace_of(record):
 # --------------------------------------------------------------------------- reference
 def jacobi_reference(scenario, controller=None, rig=None, rtol=None, atol=None):
     """The reference solution of the loop in libcosim's Jacobi scheme: the
-    bench's reference solver (:func:`bench.reference.integrate_period`,
-    Radau with event location, the tolerances of bench/references) with the
+    bench's reference solver (:func:`bench.verify.reference.integrate_period`,
+    Radau with event location, the tolerances of bench/verify/references) with the
     plant stepping [t_k, t_k+1) on u_{k-1} (u_{-1} = 0).  Returns
     ``{name: array}`` with time, x, v, p1, p2, F, u (row k: samples at t_k, u_k).
 
-    The stored references (bench/references) are of the Gauss-Seidel scheme,
+    The stored references (bench/verify/references) are of the Gauss-Seidel scheme,
     in which u_k acts at once; they do not hold a Jacobi trace (the extra
     sample of delay changes the loop by far more than the tube: docs/TOOLS.md).
     """
@@ -492,7 +492,7 @@ def jacobi_reference(scenario, controller=None, rig=None, rtol=None, atol=None):
     from hydroservo.parameters import A1, A2
     from hydroservo.trajectory import evaluate
 
-    from . import reference as R
+    from bench.verify import reference as R
     exp = experiment_of(scenario, rig, controller)
     P, Pc, Pt = exp.P, exp.Pc, exp.Pt
     rtol = R.RTOL if rtol is None else rtol
@@ -519,9 +519,9 @@ def jacobi_reference(scenario, controller=None, rig=None, rtol=None, atol=None):
 
 
 def tube_check(trace, ref_trace, name="jacobi"):
-    """csv-compare tube checks (bench.tube.compare_traces) of a trace against a
+    """csv-compare tube checks (bench.verify.tube.compare_traces) of a trace against a
     reference given as ``{name: array}``: list of TubeResult."""
-    from . import tube
+    from bench.verify import tube
     return tube.compare_traces(ref_trace, trace, ("x", "v", "p1", "p2", "F", "u"))
 
 
@@ -552,7 +552,7 @@ def run_me_loop(scenario, me_fmu, rig=None, controller=None, duration=None, rtol
     handled as fmpy's simulate_fmu does: enterEventMode, updateDiscreteStates
     until converged, enterContinuousTimeMode, solver restart.
 
-    Returns (Record with the bench.master columns that apply, stats dict)."""
+    Returns (Record with the bench.fmi.master columns that apply, stats dict)."""
     from fmpy import extract, read_model_description
     from fmpy.fmi3 import FMU3Model
     from fmpy.sundials import CVodeSolver

@@ -1,7 +1,7 @@
 """The fmpy co-simulation master: Trajectory -> controller <-> HydraulicPlant.
 
 The master loads the FMUs of ``build/fmus`` (extracted once per process),
-maps a :class:`bench.scenarios.Scenario`, a rig and a controller choice to
+maps a :class:`bench.experiment.scenarios.Scenario`, a rig and a controller choice to
 FMU parameters, and steps all three at Ts = 1/rate with the sampled-data
 convention of ``docs/INTERFACES.md`` (Gauss-Seidel, order trajectory ->
 controller -> plant):
@@ -50,7 +50,7 @@ from hydroservo.parameters import EFFECTS_OFF
 from hydroservo.plant import check_plant_parameters, substeps
 from hydroservo.rig import Rig, load_rig
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 #: Where build_fmus.py puts the FMUs.
 DEFAULT_FMU_DIR = ROOT / "build" / "fmus"
 FMU_NAMES = ("Trajectory", "HydraulicPlant", "NonlinearController", "LinearController")

@@ -59,7 +59,7 @@ def make_case(case_id, effect, seed, folder):
 
     from bench.emulator import RigEmulator, Sensors
     from bench.recording import write_record
-    from bench.scenarios import get_scenario
+    from bench.experiment.scenarios import get_scenario
 
     rng = np.random.default_rng(seed)
     rig = nominal_rig()

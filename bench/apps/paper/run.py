@@ -30,7 +30,7 @@ nominal column through the FMUs as well (``fmu_check``: by default only when
 the FMUs are built and up to date, so the main job never waits for a build).
 Gains are the bench's defaults (``hydroservo.controller.DEFAULTS``: kF 150
 1/s, outer loop 8 Hz with zeta 1; P kP = 25 1/m, PD kV = 0.6 s/m from
-``bench.scenarios.LINEAR_DEFAULTS``).
+``bench.experiment.scenarios.LINEAR_DEFAULTS``).
 
 Beside the catalogue the report measures: each effect alone on three runs
 (attribution), the paper's P tuning (raise kP until a small step
@@ -83,7 +83,7 @@ from bench import identification as ident
 from bench import metrics
 from bench.emulator import EFFECTS, RigEmulator, Sensors
 from bench.metrics import COL
-from bench.scenarios import load_scenarios
+from bench.experiment.scenarios import load_scenarios
 
 #: Default output directory.
 DEFAULT_OUT = Path("out") / "paper"
@@ -459,7 +459,7 @@ def run_paper(out=DEFAULT_OUT, quick=False, seed=1, effects=None, figures=True,
         say(f"[{i:2d}/{n}] {col:<7} {it.key:<22} {it.figures:<12} {_summary(m)}  ({dt:.2f} s)",
             flush=True)
     res = PaperResult(runs, idn, effects, quick=quick, rate=float(rig["rate"]))
-    from bench.scenarios import LINEAR_DEFAULTS
+    from bench.experiment.scenarios import LINEAR_DEFAULTS
     res.linear_gains = {"p": LINEAR_DEFAULTS["p"]["kP"], "pd": LINEAR_DEFAULTS["pd"]["kV"]}
     if effects:
         say("paper: each effect alone on force_30hz, sine_11.5hz, path (attribution) ...", flush=True)
@@ -468,7 +468,7 @@ def run_paper(out=DEFAULT_OUT, quick=False, seed=1, effects=None, figures=True,
     res.p_context = p_context(res, emus["rig"], scs)
     res.p_context["ku_nominal"] = tune_p(emus["nominal"])
     if fmu_check == "auto":
-        from bench import master
+        from bench.fmi import master
         fmu_check = not master.stale_fmus(names=FMU_CHECK_NAMES)
         if not fmu_check:
             say("paper: FMU check skipped (FMUs not built or out of date; --fmu-check builds them)")
@@ -498,7 +498,7 @@ def _summary(m):
 
 def check_fmus(rig, scenario, say):
     """One nominal scenario through the FMUs and in process: the largest difference."""
-    from bench import master
+    from bench.fmi import master
     try:
         fmu_dir = master.ensure_fmus(None, names=FMU_CHECK_NAMES,
                                      log=lambda *a: say("  " + " ".join(map(str, a))))
@@ -812,7 +812,7 @@ def differences(res):
                    f"{min(FRICTION_LEVELS):g} (slowest run "
                    f"{min(abs(p.v) for p in res.identification.table.points) * 1e3:.1f} mm/s); its "
                    f"observer number Ts*S/m is {res.identification.slope_number:.2f} (limit "
-                   f"{TABLE_SLOPE_LIMIT:g}, see bench/paper.py): slower runs resolve more of the "
+                   f"{TABLE_SLOPE_LIMIT:g}, see bench/apps/paper/run.py): slower runs resolve more of the "
                    f"stiction peak but make the controller's observer ring.")
     # P and PD
     for col in ("rig",):
@@ -930,7 +930,7 @@ def tune_p(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01):
     """The paper's tuning of the P gain (section VIII.B): raise kP until the
     response to a small smooth step oscillates; per position along the stroke
     the smallest oscillating gain (inf if none of ``gains`` does)."""
-    from bench.scenarios import Scenario
+    from bench.experiment.scenarios import Scenario
     s = emu.rig["stroke"]
     out = {}
     for x0 in positions:

@@ -27,7 +27,7 @@ waits for it until its own deadline_k + 0.5*Ts (its deadlines are
 phase-locked to the arrival of y_k), computes (p99 ~0.3 ms) and sends u_k;
 the plant takes u_k until deadline_k + 0.8*Ts and steps (p99 ~0.2 ms),
 done before deadline_k+1.  The offline equivalent is the co-simulation of
-bench.master.run_fmus (same FMUs, same order); a HIL run in which no
+bench.fmi.master.run_fmus (same FMUs, same order); a HIL run in which no
 sample missed its window gives its numbers exactly.  A missed window is a
 one-sample delay of that u (or y): the nonlinear force loop is sensitive to
 it (kF*Ts = 0.3), so pressures move by tens of kPa per missed sample.
@@ -49,9 +49,9 @@ import numpy as np
 
 from hydroservo.errors import BenchError
 
-from . import dcp
-from .dcp import Error, PduType, State
-from .realtime import Pacer, Timing, format_summary, quiet_gc
+from bench.hil import dcp
+from bench.hil.dcp import Error, PduType, State
+from bench.hil.realtime import Pacer, Timing, format_summary, quiet_gc
 
 #: The slave's DCP id given at register is the master's choice; this is ours before.
 DEFAULT_WINDOW = 0.8
@@ -64,12 +64,12 @@ def log_stderr(msg):
 # --- the model behind the slave --------------------------------------------------
 
 class FmuPlantModel:
-    """HydraulicPlant / HydraulicRig through fmpy (bench.master.FmuUnit)."""
+    """HydraulicPlant / HydraulicRig through fmpy (bench.fmi.master.FmuUnit)."""
 
     backend = "fmu"
 
     def __init__(self, name, path):
-        from bench.master import load_fmu
+        from bench.fmi.master import load_fmu
         self.name = name
         self.path = Path(path)
         _, self.md = load_fmu(self.path)
@@ -80,7 +80,7 @@ class FmuPlantModel:
 
     def instantiate(self, parameters):
         """Instantiate and set ``parameters`` ({name: value})."""
-        from bench.master import FmuUnit
+        from bench.fmi.master import FmuUnit
         self.close()
         self.unit = FmuUnit(self.name, self.path, instance_name=f"{self.name}_hil")
         if parameters:
@@ -218,7 +218,7 @@ def open_plant_model(kind="plant", fmu_dir=None, backend="fmu", log=log_stderr):
     is not built)."""
     if backend == "core":
         return CorePlantModel()
-    from bench.master import DEFAULT_FMU_DIR
+    from bench.fmi.master import DEFAULT_FMU_DIR
     d = Path(fmu_dir) if fmu_dir else DEFAULT_FMU_DIR
     name = "HydraulicPlant"
     if kind == "rig":

@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Everything the test suite needs beyond `pip install -e ".[test]"`: Debian's
+# libtbb12 (Ecos), and the third-party reference implementations of
+# ../shared/interop built from source: fmusim and fmi4c (FMI importers) and the
+# two DCPLib peers (xmaster, xslave).  They are built once into
+# ${HYDROSERVO_INTEROP:-~/.cache/hydroservo-interop} and reused.
+#
+#   bash tools/install-test-tools.sh        # from the repository root, as root (apt-get)
+#
+# The interop tests find the tools there (tests/interop.py); with
+# ../shared/interop present they fail, not skip, when a tool is missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT="${HYDROSERVO_INTEROP:-$HOME/.cache/hydroservo-interop}"
+SHARED="$(cd .. && pwd)/shared/interop"
+SUDO=""
+[ "$(id -u)" -ne 0 ] && command -v sudo >/dev/null 2>&1 && SUDO="sudo"
+
+need_apt=""
+ldconfig -p 2>/dev/null | grep -q 'libtbb\.so\.12' || need_apt="libtbb12"
+if [ -n "$need_apt" ] && command -v apt-get >/dev/null 2>&1; then
+    echo "install-test-tools: apt-get install $need_apt"
+    $SUDO apt-get update -qq
+    $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $need_apt >/dev/null
+fi
+
+if [ -d "$SHARED" ]; then
+    mkdir -p "$OUT"
+    if [ ! -x "$OUT/importers/fmusim" ] || [ ! -x "$OUT/importers/host" ] || [ ! -x "$OUT/importers/host3" ]; then
+        echo "install-test-tools: building fmusim and fmi4c into $OUT/importers"
+        $SUDO bash "$SHARED/build-importers.sh" "$OUT/importers"
+    else
+        echo "install-test-tools: fmusim, fmi4c hosts present in $OUT/importers"
+    fi
+    if [ ! -x "$OUT/dcp/xmaster" ] || [ ! -x "$OUT/dcp/xslave" ]; then
+        echo "install-test-tools: building the DCPLib peers into $OUT/dcp"
+        $SUDO bash "$SHARED/dcp/build.sh" "$OUT/dcp"
+    else
+        echo "install-test-tools: DCPLib peers present in $OUT/dcp"
+    fi
+else
+    echo "install-test-tools: $SHARED not found: fmusim, fmi4c and DCPLib tests will skip"
+fi
