@@ -16,8 +16,12 @@ SHARED="$(cd .. && pwd)/shared/interop"
 SUDO=""
 [ "$(id -u)" -ne 0 ] && command -v sudo >/dev/null 2>&1 && SUDO="sudo"
 
+# libtbb12: Ecos.  python3 + libpython3.11: the plain Debian CPython (no numpy)
+# that the FMU host tests run the FMUs under, with env -i.
 need_apt=""
-ldconfig -p 2>/dev/null | grep -q 'libtbb\.so\.12' || need_apt="libtbb12"
+for pkg in libtbb12 python3 libpython3.11; do
+    dpkg -s "$pkg" >/dev/null 2>&1 || need_apt="$need_apt $pkg"
+done
 if [ -n "$need_apt" ] && command -v apt-get >/dev/null 2>&1; then
     echo "install-test-tools: apt-get install $need_apt"
     $SUDO apt-get update -qq
