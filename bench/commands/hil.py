@@ -118,12 +118,12 @@ def run(args):
 
 def run_plant(args):
     import sys
-    from bench.hil.plant_slave import PlantSlave, open_plant_model, DEFAULT_WINDOW
+    from bench.hil.plant_slave import DcpPlantSlave, open_plant_model, DEFAULT_WINDOW
     from hydroservo.errors import BenchError
     bind = _addr(args.bind or DEFAULT_ADDR, "--bind")
     model = open_plant_model(args.role, args.fmu_dir, args.backend)
     try:
-        slave = PlantSlave(model, bind, timeout=args.timeout, watchdog=args.watchdog,
+        slave = DcpPlantSlave(model, bind, timeout=args.timeout, watchdog=args.watchdog,
                            window=args.window if args.window is not None else DEFAULT_WINDOW,
                            faults=_faults(args), describe=args.describe, report_path=args.report,
                            record_steps=args.record_steps)

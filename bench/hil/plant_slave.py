@@ -305,8 +305,9 @@ class PeerGone(Exception):
     pass
 
 
-class PlantSlave:
-    """A DCP slave serving one plant model over one UDP socket."""
+class DcpPlantSlave:
+    """A DCP slave serving one plant model over one UDP socket (not the FMU class
+    hydroservo.fmu_support.PlantSlave: this one serves such an FMU over DCP)."""
 
     def __init__(self, model, bind=("127.0.0.1", 0), rate=500.0, timeout=2.0, watchdog=0.05,
                  window=DEFAULT_WINDOW, faults=None, log=log_stderr, spin_ns=None,
