@@ -1,10 +1,11 @@
-"""Sweeps (bench.sweep.study): Dask vs in-process, failures, interruption and resume."""
+"""Sweeps (bench.sweep): Dask vs in-process, failures, interruption and resume."""
 import math
 from pathlib import Path
 
 import pytest
 
-from bench.sweep import study as sw
+import bench.sweep as sw
+from bench.sweep import run as sweep_run
 from bench.cli import main
 
 SPEC = """
@@ -76,11 +77,36 @@ def test_local_cluster_gives_the_same_table(spec_file, in_process, tmp_path):
     assert not diff, f"{len(diff)} rows differ, e.g. {next(iter(diff.items()))}"
 
 
-def test_injected_failure_is_isolated(spec_file, in_process, tmp_path):
+def fail_case(monkeypatch, victim):
+    """Make the simulation of any chunk holding case ``victim`` raise."""
+    real = sweep_run._simulate
+
+    def simulate(task, cases):
+        if any(c.case_id == victim for c in cases):
+            raise RuntimeError(f"injected failure in case {victim}")
+        return real(task, cases)
+
+    monkeypatch.setattr(sweep_run, "_simulate", simulate)
+
+
+def interrupt_after(monkeypatch, n_chunks):
+    """Ctrl-C after ``n_chunks`` chunks have been written."""
+    real = sweep_run._execute
+
+    def execute(*a, **kw):
+        for k, rows in enumerate(real(*a, **kw)):
+            if k == n_chunks:
+                raise KeyboardInterrupt
+            yield rows
+
+    monkeypatch.setattr(sweep_run, "_execute", execute)
+
+
+def test_injected_failure_is_isolated(spec_file, in_process, tmp_path, monkeypatch):
     _, rows = in_process
     victim = "position_sine_4hz:0001"   # shares its chunk with case 0000
-    res = sw.run_sweep(spec_file, tmp_path, in_process=True, progress=False, report=False,
-                       inject={victim})
+    fail_case(monkeypatch, victim)
+    res = sw.run_sweep(spec_file, tmp_path, in_process=True, progress=False, report=False)
     assert res.n_run == N_CASES and res.n_failed == 2 + 1   # 2 out-of-range beta + the victim
     got = by_id(sw.read_results(tmp_path / "results.csv"))
     assert len(got) == N_CASES
@@ -91,7 +117,7 @@ def test_injected_failure_is_isolated(spec_file, in_process, tmp_path):
 
 
 def test_nan_metrics_are_a_failed_case(spec_file, tmp_path, monkeypatch):
-    real = sw.mt.evaluate
+    real = sweep_run.mt.evaluate
     calls = []
 
     def flaky(rec, scenario, names, **kw):
@@ -99,7 +125,7 @@ def test_nan_metrics_are_a_failed_case(spec_file, tmp_path, monkeypatch):
         vals = real(rec, scenario, names, **kw)
         return {k: math.nan for k in vals} if len(calls) == 3 else vals
 
-    monkeypatch.setattr(sw.mt, "evaluate", flaky)
+    monkeypatch.setattr(sweep_run.mt, "evaluate", flaky)
     spec = sw.load_spec(spec_file)
     spec.scenarios = {"position_sine_4hz": spec.scenarios["position_sine_4hz"]}
     res = sw.run_sweep(spec, tmp_path, in_process=True, progress=False, report=False)
@@ -108,9 +134,11 @@ def test_nan_metrics_are_a_failed_case(spec_file, tmp_path, monkeypatch):
     assert len(bad) == 1 and res.n_run == N_POINTS
 
 
-def test_interrupted_sweep_resumes_without_repeating(spec_file, in_process, tmp_path):
+def test_interrupted_sweep_resumes_without_repeating(spec_file, in_process, tmp_path, monkeypatch):
     _, rows = in_process
-    first = sw.run_sweep(spec_file, tmp_path, in_process=True, progress=False, stop_after=1)
+    with monkeypatch.context() as m:
+        interrupt_after(m, 1)
+        first = sw.run_sweep(spec_file, tmp_path, in_process=True, progress=False)
     assert first.interrupted and first.n_run == 2 and first.report is None
     kept = sw.read_results(tmp_path / "results.csv")
     assert len(kept) == 2
@@ -128,10 +156,12 @@ def test_interrupted_sweep_resumes_without_repeating(spec_file, in_process, tmp_
     assert third.n_run == 0
 
 
-def test_resume_after_a_cut_line(spec_file, in_process, tmp_path):
+def test_resume_after_a_cut_line(spec_file, in_process, tmp_path, monkeypatch):
     """A results.csv cut in the middle of a row (killed while writing)."""
     _, rows = in_process
-    sw.run_sweep(spec_file, tmp_path, in_process=True, progress=False, stop_after=2)
+    with monkeypatch.context() as m:
+        interrupt_after(m, 2)
+        sw.run_sweep(spec_file, tmp_path, in_process=True, progress=False)
     path = tmp_path / "results.csv"
     text = path.read_text()
     path.write_text(text[:-25])                    # the last row loses its end
@@ -206,8 +236,10 @@ def test_shipped_paper_spec():
     assert {p.target for p in spec.parameters} == {"model.c", "model.beta", "model.mass", "model.coulomb"}
 
 
-def test_resume_refuses_another_specs_results(spec_file, tmp_path):
-    sw.run_sweep(spec_file, tmp_path, in_process=True, progress=False, stop_after=1)
+def test_resume_refuses_another_specs_results(spec_file, tmp_path, monkeypatch):
+    with monkeypatch.context() as m:
+        interrupt_after(m, 1)
+        sw.run_sweep(spec_file, tmp_path, in_process=True, progress=False)
     other = tmp_path / "other.toml"
     other.write_text(SPEC.replace("levels = [-0.2, 0.2]", "levels = [-0.1, 0.1]"))
     with pytest.raises(sw.SweepError, match="another spec"):
@@ -223,3 +255,104 @@ def test_correlation_ratio():
     assert sw.correlation_ratio(x, y) > 0.9
     assert sw.correlation_ratio(z, y) < 0.05
     assert sw.correlation_ratio(np.repeat([0.0, 1.0], 5), np.repeat([1.0, 3.0], 5)) == 1.0
+
+
+def test_public_api_has_no_test_hooks_and_is_documented():
+    import inspect
+    params = inspect.signature(sw.run_sweep).parameters
+    assert "inject" not in params and "stop_after" not in params
+    for mod in (sw, sw.spec, sw.run, sw.analysis, sw.report):
+        for name in mod.__all__:
+            obj = getattr(mod, name)
+            if inspect.isfunction(obj):
+                doc = inspect.getdoc(obj) or ""
+                assert "Parameters\n----------" in doc, f"{mod.__name__}.{name}"
+
+
+GRID = """
+[sweep]
+design = "grid"
+scenarios = ["position_sine_4hz"]
+duration = 0.2
+[[parameter]]
+target = "model.c"
+range = [-0.2, 0.2]
+n = 3
+"""
+
+MC = """
+[sweep]
+design = "monte_carlo"
+samples = 4
+scenarios = ["position_sine_4hz"]
+duration = 0.2
+[[parameter]]
+target = "model.c"
+range = [-0.2, 0.2]
+"""
+
+
+@pytest.mark.parametrize("base, old, new, fragment", [
+    (GRID, "range = [-0.2, 0.2]", 'range = ["lo", "hi"]', "range = 'lo' must be a number"),
+    (GRID, "n = 3", "n = -3", "n = -3 must be a positive integer"),
+    (GRID, "range = [-0.2, 0.2]\nn = 3", 'values = ["x"]', "values = 'x' must be a number"),
+    (GRID.split("[[parameter]]")[0], "\n[sweep]", "\nparameter = 5\n[sweep]",
+     "parameter = 5: expected [[parameter]] tables"),
+    (GRID, "n = 3", "n = 1e8", "n = 1e+08 is more than the limit of 100000"),
+    (GRID, "n = 3", "n = 400\n[[parameter]]\ntarget = \"model.mass\"\nrange = [-0.1, 0.1]\nn = 400",
+     "160001 cases, more than the limit of 100000"),
+    (MC, "samples = 4", "samples = 1e12", "samples = 1e+12 is more than the limit of 100000"),
+    (MC, "duration = 0.2", "duration = 1e9", "duration = 1e+09 is more than the limit of 600"),
+    (MC, 'target = "model.c"', "target = 5", "target = 5 must be a string"),
+    (MC, "samples = 4", "samples = 4\nseed = -1", "seed = -1 must be >= 0"),
+    (MC, 'scenarios = ["position_sine_4hz"]', "scenarios = [{a = 1}]", "scenarios must be a non-empty list"),
+])
+def test_bad_specs_are_one_line_errors_before_any_allocation(tmp_path, base, old, new, fragment):
+    assert old in base
+    path = tmp_path / "bad.toml"
+    path.write_text(base.replace(old, new))
+    with pytest.raises(sw.SweepError) as exc:
+        sw.load_spec(path)
+    msg = str(exc.value)
+    assert fragment in msg and str(path) in msg and "\n" not in msg, msg
+
+
+def test_bad_spec_through_the_cli_exit_2_no_traceback(tmp_path):
+    import subprocess
+    import sys
+    ROOT = Path(__file__).resolve().parents[1]
+    cases = {"latin1.toml": GRID.replace("[sweep]", "[sweep]\nname = \"caf\xe9\"").encode("latin-1"),
+             "binary.toml": bytes(range(256)),
+             "huge.toml": GRID.replace("n = 3", "n = 1e8").encode()}
+    for name, data in cases.items():
+        (tmp_path / name).write_bytes(data)
+        r = subprocess.run([sys.executable, "-m", "bench", "sweep", str(tmp_path / name), "--in-process",
+                            "--out", str(tmp_path / "o")], cwd=ROOT, capture_output=True, text=True,
+                           timeout=120)
+        err = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(err) == 1 and err[0].startswith("error: "), (name, r.stderr)
+        assert str(tmp_path / name) in err[0]
+        assert "UTF-8" in err[0] or "limit" in err[0], err[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_report_when_every_case_failed(spec_file, tmp_path, monkeypatch):
+    """A sweep whose cases all fail still ends with a report, not a traceback."""
+    def boom(task, cases):
+        raise RuntimeError("every case fails")
+
+    monkeypatch.setattr(sweep_run, "_simulate", boom)
+    res = sw.run_sweep(spec_file, tmp_path, in_process=True, progress=False)
+    assert res.n_failed == N_CASES
+    text = res.report.read_text()
+    assert f"{N_CASES} failed" in text and "every case fails" in text
+
+
+def test_out_is_a_file_is_refused_before_running(spec_file, tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(sweep_run, "_simulate", lambda *a: calls.append(a))
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(sw.SweepError, match=f"{f}: is a file, not a directory"):
+        sw.run_sweep(spec_file, f, in_process=True, progress=False)
+    assert not calls

@@ -8,8 +8,17 @@ import pytest
 from bench.traces import MIN_ROWS, REQUIRED, read_trace, sidecar_path, write_trace
 from hydroservo.errors import TraceError
 
-EXAMPLES = Path("/work/shared/data/examples")
-EXCITE = sorted(EXAMPLES.glob("*/excite.csv"))
+#: ../shared beside the checkout (CI lays a copy there); when it is there the examples must be
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+EXAMPLES = SHARED / "data" / "examples"
+EXCITE = sorted(EXAMPLES.glob("*/excite.csv")) if SHARED.is_dir() else []
+needs_shared = pytest.mark.skipif(not SHARED.is_dir(), reason="../shared is not beside the checkout")
+
+
+@needs_shared
+def test_shared_examples_are_there():
+    """With ../shared present a missing example is a failure, not a silent skip."""
+    assert len(EXCITE) >= 9, f"{EXAMPLES}: expected the nine example traces, found {len(EXCITE)}"
 
 
 def columns(n=50, rate=500.0):
@@ -37,7 +46,7 @@ def good_rows(n=20, step=0.002):
     return [f"{k * step:.6f},0.01,0.61,3100000.0,4100000.0" for k in range(n)]
 
 
-@pytest.mark.skipif(not EXCITE, reason="example traces not present")
+@needs_shared
 @pytest.mark.parametrize("path", EXCITE, ids=lambda p: p.parent.name)
 def test_example_traces_read(path):
     tr = read_trace(path)
@@ -81,9 +90,8 @@ def test_write_reorders_required_columns(tmp_path):
     assert tr.sidecar is None
 
 
+@needs_shared
 def test_example_roundtrip(tmp_path):
-    if not EXCITE:
-        pytest.skip("example traces not present")
     a = read_trace(EXCITE[0])
     cols = {"time": a.time, "u": a.u, "x": a.x, "p1": a.p1, "p2": a.p2, **a.extra}
     b = read_trace(write_trace(tmp_path / "copy.csv", cols))

@@ -1,0 +1,221 @@
+"""Output locations checked before any work, and output sets written as a whole.
+
+Every writing command checks its ``--out`` first (:func:`check_dir`,
+:func:`check_file`): a file where a directory is wanted, a directory where a
+file is wanted, a read-only place, a full disk or any other OSError becomes
+one :class:`OutputError` naming the path (exit status 2), before anything is
+computed.
+
+:class:`OutputSet` writes several files that belong together (a trace, its
+sidecar, the withheld effects) so that a reader sees all of them or none:
+they are written into a staging folder inside the destination (same file
+system: no EXDEV), then renamed into place with the *commit file* (the trace)
+last, after removing the old set commit-file first.  A set exists if and only
+if its commit file exists; leftovers of a killed write (a staging folder, or
+members without their commit file) are removed the next time a set of that
+name is written.
+"""
+from __future__ import annotations
+
+import errno
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from hydroservo.errors import BenchError
+
+__all__ = ["OutputError", "check_dir", "check_file", "OutputSet", "describe_oserror"]
+
+#: Bytes written by the probe that a destination takes data (finds a full disk early).
+PROBE_BYTES = 64 * 1024
+
+
+class OutputError(BenchError):
+    """An output location that cannot be written."""
+
+
+def describe_oserror(exc: OSError) -> str:
+    """A short reason for an OSError ("read-only file system", "no space left on device").
+
+    Parameters
+    ----------
+    exc : OSError
+        The error.
+
+    Returns
+    -------
+    str
+        Its strerror in lower case, or its text.
+    """
+    if exc.errno == errno.EXDEV:
+        return "on another file system than its staging folder"
+    return (exc.strerror or str(exc)).lower()
+
+
+def _probe(d: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".probe-", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(b"\0" * PROBE_BYTES)
+            fh.flush()
+            os.fsync(fh.fileno())
+    finally:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+
+
+def check_dir(path: str | Path, what: str = "--out") -> Path:
+    """Make ``path`` a writable directory (created if missing) or raise OutputError.
+
+    Parameters
+    ----------
+    path : str or Path
+        The output directory.
+    what : str
+        How the message names the location (e.g. ``--out``).
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{what} {path}: is a file, not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        _probe(path)
+    except OSError as exc:
+        raise OutputError(f"{what} {path}: cannot write there ({describe_oserror(exc)})") from None
+    return path
+
+
+def check_file(path: str | Path, what: str = "--out") -> Path:
+    """Check that the file ``path`` can be written (its folder is made if missing).
+
+    Parameters
+    ----------
+    path : str or Path
+        The output file.
+    what : str
+        How the message names the location.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{what} {path}: is a directory, not a file")
+    check_dir(path.parent if str(path.parent) else Path("."), what=f"{what} {path}: folder")
+    return path
+
+
+class OutputSet:
+    """Files written together into ``directory``: all appear, or none.
+
+    Parameters
+    ----------
+    directory : str or Path
+        Destination (checked with :func:`check_dir`).
+    names : sequence of str
+        File names of the set; the LAST one is the commit file.
+
+    Use::
+
+        with OutputSet(out, ["a.effects.json", "a.json", "a.csv"]) as s:
+            write_trace(s.path("a.csv"), ...)      # write into the staging folder
+            ...
+        # on a clean exit the set is renamed into place; on an error nothing changes
+    """
+
+    def __init__(self, directory: str | Path, names: list[str]) -> None:
+        self.directory = check_dir(directory)
+        self.names = list(names)
+        self.stage: Path | None = None
+
+    def path(self, name: str) -> Path:
+        """Where to write member ``name`` now (inside the staging folder)."""
+        if name not in self.names:
+            raise ValueError(f"{name} is not a member of this output set")
+        return self.stage / name
+
+    def final(self, name: str) -> Path:
+        """Where member ``name`` will be once committed."""
+        return self.directory / name
+
+    def _clean_leftovers(self) -> None:
+        commit = self.directory / self.names[-1]
+        if not commit.exists():
+            for n in self.names[:-1]:
+                try:
+                    (self.directory / n).unlink()
+                except FileNotFoundError:
+                    pass
+        prefix = f".set-{self.names[-1]}-"
+        for d in self.directory.glob(prefix + "*"):
+            pid = d.name[len(prefix):].split("-", 1)[0]
+            if pid.isdigit() and _alive(int(pid)) and int(pid) != os.getpid():
+                continue
+            shutil.rmtree(d, ignore_errors=True)
+
+    def __enter__(self) -> "OutputSet":
+        self._clean_leftovers()
+        self.stage = Path(tempfile.mkdtemp(dir=self.directory,
+                                           prefix=f".set-{self.names[-1]}-{os.getpid()}-"))
+        return self
+
+    def commit(self) -> list[Path]:
+        """Rename the staged members into place (commit file last); return the final paths."""
+        for n in self.names:
+            if not (self.stage / n).is_file():
+                raise RuntimeError(f"output set member {n} was not written")
+        try:
+            # the old set disappears commit-file first, then the new appears commit-file last
+            for n in [self.names[-1]] + self.names[:-1]:
+                try:
+                    (self.directory / n).unlink()
+                except FileNotFoundError:
+                    pass
+            for n in self.names:
+                os.replace(self.stage / n, self.directory / n)
+            _fsync_dir(self.directory)
+        except OSError as exc:
+            raise OutputError(f"{self.directory}: cannot write the output "
+                              f"({describe_oserror(exc)})") from None
+        return [self.directory / n for n in self.names]
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            if exc_type is None:
+                self.commit()
+        finally:
+            if self.stage is not None:
+                shutil.rmtree(self.stage, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _fsync_dir(d: Path) -> None:
+    try:
+        fd = os.open(d, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
