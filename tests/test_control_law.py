@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from hydroservo import closed_loop, controller, trajectory
-from hydroservo.controller import (FORCE, G_COULOMB, G_NONE, G_TABLE, P_LAW, PD_LAW, POSITION,
+from hydroservo.controller import (CONTINUOUS, FORCE, G_COULOMB, G_NONE, G_TABLE, P_LAW, PD_LAW, POSITION,
                                    S_AHAT, S_FD, S_FD_DOT, S_STARTED, S_U, S_VHAT, S_XHAT, S_Z,
                                    control, controller_vector, force_law, friction_estimate,
                                    new_state)
@@ -79,7 +79,8 @@ def test_eq16_by_hand(rig):
     """One sample of the position law with the friction table: observer update,
     g_hat and its slope, F_d of eq. (16) and dF_d/dt, all written out."""
     kp, kv, obs_f = 1.15e6, 4.6e4, 40.0
-    Pc = controller_vector(rig, law=POSITION, friction=G_TABLE, kp=kp, kv=kv, obs_f=obs_f)
+    Pc = controller_vector(rig, law=POSITION, friction=G_TABLE, kp=kp, kv=kv, obs_f=obs_f,
+                           sampling=CONTINUOUS)
     # observer state before the sample: x_hat, v_hat, a_hat
     xh, vh, ah = 0.60, 0.02, 1.5
     cs = new_state()
@@ -92,9 +93,9 @@ def test_eq16_by_hand(rig):
     x_pred = xh + TS * vh + 0.5 * TS ** 2 * ah
     v_pred = vh + TS * ah
     v = v_pred + beta_o / TS * (x - x_pred)
-    assert 0.01 < v < 0.038                     # inside the sloped table segment
-    slope = (400.0 - 577.0) / (0.038 - 0.01)   # DEFAULT_TABLE: (0.01, 577 N) -> (0.038, 400 N)
-    g = 577.0 + slope * (v - 0.01)
+    assert 0.012 < v < 0.038                    # inside the sloped table segment
+    slope = (400.0 - 577.0) / (0.038 - 0.012)  # DEFAULT_TABLE: (0.012, 577 N) -> (0.038, 400 N)
+    g = 577.0 + slope * (v - 0.012)
     F = A1 * p1 - A2 * p2
     a = (F - g) / M
     Fd = M * 0.8 - kv * (v - 0.025) - kp * (x - 0.6003) + g
@@ -152,7 +153,7 @@ def test_friction_estimates(rig):
                      (-0.5, -300.0, 0.0)]:
         got = friction_estimate(v, Pc)
         assert got[0] == pytest.approx(g, abs=1e-12) and got[1] == pytest.approx(dg, rel=1e-12)
-    tv = [-0.2, -0.05, -0.01, -0.001, 0.001, 0.02, 0.06, 0.3]
+    tv = [-0.2, -0.05, -0.01, -0.004, 0.004, 0.02, 0.06, 0.3]   # Ts*S/m <= 0.8
     tf = [-350.0, -380.0, -450.0, -600.0, 800.0, 560.0, 420.0, 390.0]
     Pc = controller_vector(rig, friction=G_TABLE, table_v=tv, table_f=tf)
     grid = np.concatenate([np.linspace(-0.5, 0.5, 2001), tv])
@@ -212,3 +213,265 @@ def test_force_error_decays_at_kF_with_observer(rig):
     err = rec[:, col.index("F")] - rec[:, col.index("F_d")]
     rate = _decay_rate(rec[:, 0], err, 1, 50)
     assert rate == pytest.approx(kF, rel=0.1)
+
+
+# --- the sampled form of eq. (10) (issue 14) -------------------------------------
+
+def test_sampled_position_law_by_hand(rig):
+    """sampling = 1: dF_d/dt of eq. (16) without the friction term, at
+    mid-interval by 1.5*now - 0.5*previous, plus g_hat's change over the
+    sample (g_hat(v + a Ts) - g_hat(v))/Ts instead of dg_hat/dv * a."""
+    kp, kv = 1.15e6, 4.6e4
+    Pc = controller_vector(rig, law=POSITION, friction=G_COULOMB, kp=kp, kv=kv)
+    assert Pc[controller.SAMPLING] == controller.SAMPLED           # the default
+    cs = new_state()
+    cs[S_STARTED], cs[S_XHAT], cs[S_VHAT], cs[S_AHAT] = 2.0, 0.60, 0.0005, 0.2
+    prev = 3.0e4
+    cs[controller.S_FD_DOT_PREV] = prev
+    x, p1, p2 = 0.600001, 2.4e6, 2.9e6
+    ref = np.array([0.6, 0.0, 0.3, -2.0, 0.0, 0.0, 0.0])
+    u = control(x, p1, p2, ref, Pc, cs)
+    v, a = cs[S_VHAT], cs[S_AHAT]
+    assert abs(v) < 0.002                       # inside the Coulomb estimate's linear zone
+    g = 400.0 * v / 0.002
+    assert cs[S_FD] == pytest.approx(M * 0.3 - kv * v - kp * (x - 0.6) + g, rel=1e-12)
+    smooth = M * -2.0 - kv * (a - 0.3) - kp * v
+    v1 = v + TS * a
+    g1 = 400.0 * min(max(v1 / 0.002, -1.0), 1.0)
+    expected = 1.5 * smooth - 0.5 * prev + (g1 - g) / TS
+    assert cs[S_FD_DOT] == pytest.approx(expected, rel=1e-12)
+    assert cs[controller.S_FD_DOT_PREV] == pytest.approx(smooth, rel=1e-12)
+    # the derivative form would ask for dg/dv * a = 2e5 N s/m * a on top
+    assert abs(cs[S_FD_DOT] - (smooth + 2.0e5 * a)) > 1.0
+
+
+def test_sampled_force_law_secant_is_exact_for_a_cubic(rig):
+    """The force law's sampled slope is the secant to the next sample of the
+    cubic through F_d, dF_d/dt at the last two samples: exact for a cubic."""
+    Pc = controller_vector(rig, law=FORCE)
+    cs = new_state()
+    ref = np.zeros(7)
+
+    def Fd(t):
+        return 100.0 + 3.0e4 * t - 2.0e6 * t ** 2 + 5.0e8 * t ** 3
+
+    def dFd(t):
+        return 3.0e4 - 4.0e6 * t + 1.5e9 * t ** 2
+
+    for k in range(3):
+        t = k * TS
+        ref[4], ref[5] = Fd(t), dFd(t)
+        control(0.61, 2.0e6, 2.7e6, ref, Pc, cs)
+        if k == 0:
+            assert cs[S_FD_DOT] == dFd(0.0)      # first sample: nothing to extrapolate from
+    assert cs[S_FD_DOT] == pytest.approx((Fd(3 * TS) - Fd(2 * TS)) / TS, rel=1e-9)
+    Pc0 = controller_vector(rig, law=FORCE, sampling=CONTINUOUS)
+    cs0 = new_state()
+    control(0.61, 2.0e6, 2.7e6, ref, Pc0, cs0)
+    assert cs0[S_FD_DOT] == dFd(2 * TS)
+
+
+def _run(rig, name, **settings):
+    from bench.experiment.scenarios import get_scenario
+    from hydroservo.plant import substeps
+    sc = get_scenario(name)
+    P = rig.plant_vector()
+    Pc = sc.controller_vector(rig, **settings)
+    rec = closed_loop.simulate(P, Pc, sc.trajectory_vector(), sc.initial_state(P), 0,
+                               sc.n_samples(rig.Ts), rig.Ts, substeps(P, rig.Ts))
+    return rec, sc
+
+
+def _col(rec, name):
+    return rec[:, closed_loop.COLUMNS.index(name)]
+
+
+@pytest.mark.parametrize("freq", [20.0, 30.0])
+def test_force_tracking_at_30hz_without_sampling_error(rig, freq):
+    """Nominal model, 350 N force sine: the sampled law tracks within 2 % in
+    amplitude at 500 Hz and gives the same as at 5 kHz (no Ts dependence
+    above the valve limit); the continuous law, forward Euler in time,
+    overshoots by 7-11 % at 500 Hz (the old default) and only approaches
+    with 1/Ts."""
+    from bench import metrics
+    ratios = {}
+    for rate in (500.0, 5000.0):
+        r = rig.with_values(rate=rate)
+        for samp in (controller.SAMPLED, CONTINUOUS):
+            rec, _ = _run(r, f"force_sine_{freq:g}hz", sampling=samp)
+            ratios[rate, samp] = metrics.amplitude_phase(rec[:, 0], _col(rec, "F"),
+                                                         _col(rec, "F_ref"), freq, 0.1)[0]
+    assert abs(ratios[500.0, controller.SAMPLED] - 1.0) < 0.02
+    assert abs(ratios[500.0, controller.SAMPLED] - ratios[5000.0, controller.SAMPLED]) < 0.01
+    assert ratios[500.0, CONTINUOUS] > 1.05
+    assert abs(ratios[5000.0, CONTINUOUS] - 1.0) < 0.02
+
+
+def test_no_single_sample_command_spikes_at_reversals(rig):
+    """8.5 Hz sine with the Coulomb estimate (narrow linear zone, slope
+    2e5 N s/m): the derivative form dg_hat/dv * a drives u to +-1 for single
+    samples at reversals; the sampled law's secant does not, and F stays
+    closer to F_d."""
+    out = {}
+    for samp in (controller.SAMPLED, CONTINUOUS):
+        rec, _ = _run(rig, "position_sine_8.5hz", friction="coulomb", sampling=samp)
+        u = _col(rec, "u")
+        spikes = int(np.sum((np.abs(u[1:-1]) >= 0.99) & (np.abs(u[:-2]) < 0.5)
+                            & (np.abs(u[2:]) < 0.5)))
+        steady = rec[:, 0] >= 1.0 / 8.5
+        dF = np.max(np.abs(_col(rec, "F") - _col(rec, "F_d"))[steady])
+        out[samp] = spikes, dF
+    assert out[controller.SAMPLED][0] == 0
+    assert out[CONTINUOUS][0] >= 3
+    assert out[controller.SAMPLED][1] < 0.6 * out[CONTINUOUS][1]
+
+
+# --- friction tables: observer-stability limit (issue 14) ----------------------------
+
+def test_default_table_respects_the_observer_limit(rig):
+    numbers = controller.table_slope_numbers(controller.DEFAULT_TABLE_V, controller.DEFAULT_TABLE_F,
+                                             rig["mass"], rig.Ts)
+    assert max(numbers) <= controller.TABLE_SLOPE_LIMIT
+    Pc = controller_vector(rig, friction=G_TABLE)
+    np.testing.assert_array_equal(Pc[controller.G_F:controller.G_F + 8], controller.DEFAULT_TABLE_F)
+
+
+@pytest.mark.parametrize("sampling", [0, 1])
+def test_default_table_does_not_hunt_at_rest(rig, sampling):
+    """step_rise_0.15s with the default table on the nominal plant: in the hold
+    after the first move the piston comes to rest inside the 2 % band (the old
+    table, Ts*S/m = 1.6, kept it moving in 266-356 of 425 samples with |e| up
+    to 0.72 mm)."""
+    rec, _ = _run(rig, "step_rise_0.15s", friction="table", sampling=sampling)
+    t = rec[:, 0]
+    hold = (t >= 0.35) & (t < 1.2 - 1e-9)
+    moving = int(np.sum(_col(rec, "v")[hold] != 0.0))
+    e = (_col(rec, "x_true") - _col(rec, "x_ref"))[hold]
+    assert moving < 0.1 * hold.sum()
+    assert np.max(np.abs(e)) < 0.3e-3
+    assert abs(e[-1]) < 0.02 * 0.02
+
+
+def test_steep_user_table_is_flattened_with_a_warning(rig):
+    """A user table steeper than Ts*S/m = 1 is flattened to the limit, with a
+    warning naming the segment's breakpoints."""
+    tv = [-0.10, -0.038, -0.01, -0.002, 0.002, 0.01, 0.038, 0.10]
+    tf = [-400.0, -400.0, -474.0, -592.0, 861.0, 577.0, 400.0, 400.0]
+    with pytest.warns(UserWarning, match=r"segment 3-4 \(v = -0.002 \.\. 0.002 m/s.*Ts\*S/m = 1.60 > 1"):
+        Pc = controller_vector(rig, friction=G_TABLE, table_v=tv, table_f=tf)
+    got = list(Pc[controller.G_F:controller.G_F + 8])
+    numbers = controller.table_slope_numbers(tv, got, rig["mass"], rig.Ts)
+    assert max(numbers) == pytest.approx(1.0, rel=1e-9)
+    assert got[:3] == tf[:3] and got[5:] == tf[5:]              # only that segment moved
+    assert 0.5 * (got[3] + got[4]) == pytest.approx(0.5 * (tf[3] + tf[4]))
+
+
+def test_bad_sampling_choice_is_refused(rig):
+    from hydroservo.errors import ParameterError
+    with pytest.raises(ParameterError, match="sampling = 2"):
+        controller_vector(rig, sampling=2)
+
+
+# --- defaults in one place (issue 14) ----------------------------------------------
+
+def test_settings_table_gives_the_defaults(rig):
+    """Every setting has one default, in CONTROLLER_SETTINGS; the P/PD baseline of
+    the scenarios and the P gain of the LinearController come from it."""
+    from bench.experiment.scenarios import LINEAR_DEFAULTS
+    names = [s.name for s in controller.CONTROLLER_SETTINGS]
+    assert len(names) == len(set(names))
+    assert controller.DEFAULTS == {s.name: s.default for s in controller.CONTROLLER_SETTINGS}
+    for s in controller.CONTROLLER_SETTINGS:
+        assert s.lo <= s.default <= s.hi and s.description
+    assert LINEAR_DEFAULTS["p"]["kP"] == LINEAR_DEFAULTS["pd"]["kP"] == controller.DEFAULTS["kP"] == 25.0
+    Pc = controller_vector(rig, law=P_LAW)
+    assert Pc[controller.KP_LIN] == 25.0
+    assert {"sampling", "delay_comp"} <= set(names)
+
+
+@pytest.mark.fmu
+def test_linear_controller_fmu_default_kP_is_the_core_default():
+    """The LinearController FMU's kP start value is the core's default (was 20 vs 25)."""
+    fmpy = pytest.importorskip("fmpy")
+    from bench.fmi import master
+    md = fmpy.read_model_description(str(master.fmu_path("LinearController")))
+    start = {v.name: v.start for v in md.modelVariables}
+    assert float(start["kP"]) == controller.DEFAULTS["kP"]
+
+
+# --- every scenario's defaults are its figure's (issue 14) --------------------------
+
+#: The paper's figures: controller and friction estimate each shows.
+FIGURES = {7: ("force", None), 8: ("force", None), 9: ("force", None), 10: ("force", None),
+           11: ("nonlinear", "none"), 12: ("nonlinear", "coulomb"), 13: ("nonlinear", "table"),
+           14: ("p", None), 15: ("pd", None), 16: ("nonlinear", "table"),
+           17: ("nonlinear", "table"), 18: ("nonlinear", "table"), 19: ("nonlinear", "table"),
+           20: ("p", None), 21: ("p", None), 22: ("nonlinear", "table"),
+           23: ("nonlinear", "table"), 25: ("p", None), 26: ("nonlinear", "table")}
+
+
+def _main_figure(description):
+    import re
+    m = re.search(r"\(Figs?\. (\d+)", description)
+    return int(m.group(1)) if m else None
+
+
+def test_every_scenario_runs_its_figure_by_default():
+    """The figure a scenario's description names first is what its defaults run
+    (controller and friction estimate; the gains are the core's defaults)."""
+    from bench.experiment.scenarios import CONTROLLERS, FRICTION, load_scenarios
+    seen = 0
+    for name, sc in load_scenarios().items():
+        fig = _main_figure(sc.description)
+        if fig is None:
+            continue
+        seen += 1
+        want_ctrl, want_fr = FIGURES[fig]
+        assert sc.controller == want_ctrl, (name, fig)
+        settings = sc.controller_settings()
+        assert settings["law"] == CONTROLLERS[want_ctrl], (name, fig)
+        if want_fr is not None:
+            assert settings["friction"] == FRICTION[want_fr], (name, fig)
+        assert not sc.spec.get("gains"), (name, "figure scenarios use the core's gains")
+    assert seen == 12
+
+
+# --- loop-delay compensation for Jacobi masters (issue 12/14) ------------------------
+
+def _jacobi_loop(rig, name, **settings):
+    """Trajectory, controller and plant stepped Jacobi-fashion: the plant applies
+    over [t_k, t_k+1) the command computed at t_k-1 (one sample of loop delay)."""
+    from bench.experiment.scenarios import get_scenario
+    sc = get_scenario(name)
+    P = rig.plant_vector()
+    Pc = sc.controller_vector(rig, **settings)
+    Pt = sc.trajectory_vector()
+    plant = Plant(P, rig.Ts, x0=sc.x0)
+    cs = new_state()
+    ref = np.zeros(7)
+    u_applied = 0.0
+    n = sc.n_samples(rig.Ts)
+    err = np.empty(n)
+    for k in range(n):
+        trajectory.evaluate(k * rig.Ts, Pt, ref)
+        x, _, p1, p2, _ = plant.outputs()
+        err[k] = x - ref[0]
+        u_new = control(x, p1, p2, ref, Pc, cs)
+        plant.step(u_applied)
+        u_applied = u_new
+    return err
+
+
+@pytest.mark.parametrize("controller_name", ["nonlinear", "p"])
+def test_delay_compensation_recovers_jacobi_tracking(rig, controller_name):
+    """position_sine_4hz under a one-sample loop delay: with delay_comp = 1 the
+    steady-state error comes within 1.5x of the undelayed loop's (Gauss-Seidel),
+    while without it the error grows by more than that."""
+    rec, _ = _run(rig, "position_sine_4hz", controller=controller_name)
+    steady = rec[:, 0] >= 0.25
+    e_gs = np.max(np.abs(_col(rec, "x_true") - _col(rec, "x_ref"))[steady])
+    e0 = np.max(np.abs(_jacobi_loop(rig, "position_sine_4hz", controller=controller_name))[steady])
+    e1 = np.max(np.abs(_jacobi_loop(rig, "position_sine_4hz", controller=controller_name,
+                                    delay_comp=1))[steady])
+    assert e1 < 1.5 * e_gs
+    assert e1 < e0

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from hydroservo import closed_loop, controller, trajectory
-from hydroservo.plant import H_NOMINAL, advance, equilibrium_pressures, substeps, work_arrays
+from hydroservo import parameters as prm
+from hydroservo.plant import (H_NOMINAL, Plant, advance, equilibrium_pressures, substeps,
+                              work_arrays)
 from hydroservo.rig import nominal_rig
 
 DX_MAX = 0.1e-6      # m
@@ -39,22 +41,16 @@ SCENARIOS = {
                         MID, 4.0),
 }
 
-#: Scenarios that fail the closed-loop requirement, with the measured figures.
-#: The integrator is not the cause (the open-loop replay below converges to
-#: ~1e-6 um / 1e-6 kPa): with the default Coulomb estimate (v_eps = 2 mm/s)
-#: the position law hunts around rest (stick-slip limit cycle), and that loop
-#: is chaotic: a 1e-12 m change of x0 at the *same* sub-step grows to ~190 kPa
-#: within a second.  The observer's model acceleration (F - g_hat(v_hat))/m
-#: ignores sticking, so a stuck piston gets a velocity estimate of ~1.5 mm/s
-#: that drives the hunting (see test_control_law.py).
-HUNTING = ("sticking piston: chaotic stick-slip hunting of the position law at rest "
-           "amplifies differences through the feedback (measured at n_sub=20 vs 40: ")
+#: Scenarios that fail the closed-loop requirement, with the measured figures
+#: (none at present).  Earlier a sticking piston made the position law hunt
+#: in a chaotic stick-slip limit cycle at rest, which amplified any
+#: difference; the observer's stuck test (test_control_law.py) removed it.
+#: An entry here is an xfail(strict=True) with its reason.
 KNOWN_FAILURES = {}
 
-#: Open-loop replays that fail: the cavitation floor is not a located event
-#: (the clamp switches dp/dt inside an RK4 step), so runs that cavitate
-#: converge at about 2nd order only, and open loop nothing corrects the x
-#: drift this leaves (in closed loop the same scenario passes: 0.036 um).
+#: Open-loop replays that fail (none at present; earlier, cavitation runs
+#: converged at 2nd order until the floor became a smooth rate fade,
+#: hydroservo.chamber.pressure_rate).
 KNOWN_REPLAY_FAILURES = {}
 
 _COLS = [closed_loop.COLUMNS.index(c) for c in ("x_true", "p1_true", "p2_true")]
@@ -110,6 +106,37 @@ def test_default_substep_is_h_nominal():
     assert rig.Ts / n_sub <= H_NOMINAL
 
 
+def _drain_against_stop(P, Ts, n_sub, samples=200):
+    """Piston at the cap-end stop, u = -1 (chamber 1 open to return): p1 after."""
+    plant = Plant(P, Ts, n_sub=n_sub, x0=0.0)
+    for _ in range(samples):
+        plant.step(-1.0)
+    return plant.y[2], plant.y[0]
+
+
+@pytest.mark.parametrize("dp_lam", [1.0e4, 3.0e3])
+def test_substeps_follow_the_laminar_time_constant(dp_lam):
+    """dp_lam = 1e4 Pa (inside the documented range): a chamber drained against
+    a stop relaxes with lambda = beta/V10 * c * 5/(4 sqrt(dp_lam)) = 3.5e4 1/s,
+    unstable for RK4 at the nominal 200 us (lambda*h = 7): it stuck at a spurious
+    21 kPa.  substeps() now keeps lambda*h <= 2.5, and the pressure drains to
+    the return pressure as with 4x the sub-steps."""
+    rig = nominal_rig()
+    P = rig.plant_vector()
+    P[prm.DP_LAM] = dp_lam
+    n_sub = substeps(P, rig.Ts)
+    c = max(P[prm.C1], P[prm.C2], P[prm.C3], P[prm.C4])
+    lam = P[prm.BETA] / min(P[prm.V10], P[prm.V20]) * c * P[prm.U_MAX] * 1.25 / np.sqrt(dp_lam)
+    assert lam * rig.Ts / n_sub <= 2.5
+    assert n_sub > 10
+    p1, x = _drain_against_stop(P, rig.Ts, n_sub)
+    p1_fine, _ = _drain_against_stop(P, rig.Ts, 4 * n_sub)
+    assert x == 0.0
+    assert abs(p1 - P[prm.PR]) < 1.0 and abs(p1 - p1_fine) < 1.0
+    bad, _ = _drain_against_stop(P, rig.Ts, 10)           # the old choice at 1e4 Pa
+    assert dp_lam != 1.0e4 or abs(bad - P[prm.PR]) > 1.0e4
+
+
 @pytest.mark.parametrize("name", [
     pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=KNOWN_FAILURES[n]))
     if n in KNOWN_FAILURES else n for n in SCENARIOS])
@@ -120,8 +147,8 @@ def test_closed_loop_convergence(name):
 
 @pytest.mark.parametrize("name", ["steps 5 cm T=0.15 s", "steps 5 cm T=0.11 s", "long path"])
 def test_closed_loop_convergence_without_hunting(name):
-    """The failing scenarios converge in closed loop once the hunting is gone
-    (no friction estimate, so no stick-slip limit cycle at rest)."""
+    """The step and path scenarios also converge without a friction estimate
+    (no stuck test, different stick-slip events at rest)."""
     dx, dp = closed_loop_difference(name, friction=controller.G_NONE)
     assert dx < DX_MAX and dp < DP_MAX, f"{name}: |dx| = {dx * 1e6:.3g} um, |dp| = {dp / 1e3:.3g} kPa"
 

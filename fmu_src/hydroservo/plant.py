@@ -21,7 +21,9 @@ fluid force leaves the breakaway band, the crossing instant is found on the
 sub-step's cubic Hermite interpolant, the step is redone up to that instant,
 the mode switched (an end stop is an inelastic impact: v = 0), and the rest
 of the sub-step integrated in the new mode.  Pressures are floored at
-``p_floor`` after every stage (cavitation).
+``p_floor`` at the end of every RK4 step (cavitation; the stages see the
+unfloored intermediate states, and :func:`chamber.pressure_rate` already
+fades a falling pressure smoothly towards the floor).
 """
 import math
 
@@ -32,9 +34,9 @@ from .errors import ParameterError
 from .friction import mode_at_rest, slip_force, stick_band
 from .jit import kernel, parallel_kernel, prange
 from .line import derive_line_parameters, line_rates
-from .parameters import (A1, A2, LEAK_C, LINE_F, LINE_SEGMENTS, MASS,
-                         PLANT_PARAMETERS, PR, PS, P_FLOOR, SPOOL_FN, STROKE,
-                         U_MAX, U_OVERLAP, V_SMOOTH)
+from .parameters import (A1, A2, BETA, C1, C2, C3, C4, DP_LAM, LEAK_C, LINE_F, LINE_FRAC,
+                         LINE_SEGMENTS, MASS, PLANT_PARAMETERS, PR, PS, P_FLOOR, SPOOL_FN,
+                         STROKE, U_MAX, U_OVERLAP, V10, V20, V_SMOOTH)
 from .valve import flows, overlap, spool_rates
 
 X, V, P1, P2, XS, VS = 0, 1, 2, 3, 4, 5
@@ -46,6 +48,8 @@ N_STATE_MAX = LINE2 + 2 * LINE_SEGMENTS
 H_NOMINAL = 2.0e-4
 #: Sub-steps per period of the fastest effect mode (spool, line) at least.
 STEPS_PER_FAST_PERIOD = 25
+#: Largest lambda*h of the laminar-region pressure mode (RK4 is stable below 2.785).
+LAMINAR_STEP = 2.5
 
 
 def state_size(P):
@@ -266,12 +270,32 @@ def work_arrays(n):
 
 
 def substeps(P, Ts):
-    """Number of RK4 sub-steps per period: the nominal h, or finer for fast effects."""
+    """Number of RK4 sub-steps per period: the nominal h, or finer for fast
+    effects (spool, line modes) and for a narrow laminar region.
+
+    Inside the laminar region |dp| < dp_lam the orifice flow is linear in
+    the pressure drop, q ~ c*u*dp*(5/4)/sqrt(dp_lam), so a chamber draining
+    to (or filling from) a port relaxes with the rate
+    lambda = beta/V * c * u_max * 5/(4*sqrt(dp_lam)), fastest in the
+    smallest chamber (V10 or V20, the piston at a stop) with the largest
+    valve coefficient.  Classic RK4 is stable for lambda*h < 2.785; the
+    sub-step keeps lambda*h <= :data:`LAMINAR_STEP` (2.5).  At the default
+    dp_lam = 1 bar that allows h = 223 us, so the nominal 200 us stands; at
+    dp_lam = 1e4 Pa it needs h <= 71 us (29 sub-steps at 500 Hz; with 10 a
+    chamber drained against a stop sticks at a spurious 21 kPa).
+    """
     P = np.asarray(P, dtype=float)
     f_fast = max(P[SPOOL_FN], derive_line_parameters(P.copy()))
     h = H_NOMINAL
     if f_fast > 0.0:
         h = min(h, 1.0 / (STEPS_PER_FAST_PERIOD * f_fast))
+    v_min = min(P[V10], P[V20])
+    if P[LINE_F] > 0.0:
+        v_min *= 1.0 - P[LINE_FRAC]
+    c_max = max(P[C1], P[C2], P[C3], P[C4])
+    lam = P[BETA] / v_min * c_max * P[U_MAX] * 1.25 / math.sqrt(P[DP_LAM])
+    if lam > 0.0:
+        h = min(h, LAMINAR_STEP / lam)
     return max(1, int(math.ceil(Ts / h - 1e-9)))
 
 
