@@ -29,8 +29,10 @@ from hydroservo import trajectory as traj
 from hydroservo.closed_loop import simulate
 from hydroservo.plant import Plant
 
-from bench.fmi.master import FmuLoop, experiment, initial_mode, run_in_process
+from bench.experiment.experiment import experiment, initial_mode, run_in_process
 from bench.experiment.scenarios import get_scenario
+from bench.fmi.loop import FmuLoop
+from bench.schemes import core, drivers
 
 PERF_SCENARIO = "position_sine_4hz"
 PERF_DURATION = 10.0
@@ -42,32 +44,19 @@ def perf_experiment(rig=None, duration=PERF_DURATION, scenario=PERF_SCENARIO):
 
 
 def step_loop(exp):
-    """The closed loop as Python calls of the core objects, one per sample and part.
+    """The closed loop as Python calls of the core objects, one per sample and part:
+    the core's steppers (:mod:`bench.schemes.core`: ``trajectory.evaluate``,
+    ``controller.control``, ``Plant.step``) in the Gauss-Seidel driver.
 
     Returns the record as an array with the columns time, u, x, p1, p2 (for
     checking it against the other runners)."""
-    P = exp.P
-    plant = Plant(P, exp.Ts, exp.n_sub, x0=exp.y0[0], v0=exp.y0[1], p1_0=exp.y0[2], p2_0=exp.y0[3])
-    Pc, Pt = exp.Pc, exp.Pt
-    cs = ctl.new_state()
-    ref = np.zeros(traj.N_OUT)
-    evaluate, control = traj.evaluate, ctl.control
-    step, outputs = plant.step, plant.outputs
-    Ts = exp.Ts
-    n = exp.n
-    out = np.empty((n, 5))
-    for k in range(n):
-        t = k * Ts
-        evaluate(t, Pt, ref)
-        x, v, p1, p2, F = outputs()
-        u = control(x, p1, p2, ref, Pc, cs)
-        out[k, 0] = t
-        out[k, 1] = u
-        out[k, 2] = x
-        out[k, 3] = p1
-        out[k, 4] = p2
-        step(u)
-    return out
+    cols = ("time", "u", "x", "p1", "p2") + tuple(traj.OUTPUTS)
+    bus = drivers.Bus(cols, exp.n)
+    tr = core.CoreTrajectory(bus, exp.Pt)
+    ctrl = core.CoreController(bus, exp.Pc, ref=tr.ref)
+    plant = core.Rk4Plant(bus, exp.P, exp.Ts, exp.n_sub, exp.y0)
+    drivers.gauss_seidel(bus, tr, ctrl, plant, *drivers.uniform_clock(exp.n, exp.Ts))
+    return bus.data(cols[:5])
 
 
 def step_loop_parts(exp):

@@ -38,23 +38,30 @@ for scenarios driven by an external command signal, ``<name>_in.csv``.
 """
 import datetime as _dt
 import json
-import math
 import time as _time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from hydroservo import closed_loop, plant
-from hydroservo.controller import N_CSTATE, S_FD, S_VHAT, control
 from hydroservo.errors import ScenarioError, TraceError
-from hydroservo.friction import mode_at_rest, stick_band
-from hydroservo.parameters import A1, A2, STROKE, U_MAX
+from hydroservo.friction import mode_at_rest
+from hydroservo.parameters import A1, A2
 from hydroservo.rig import nominal_rig
-from hydroservo.trajectory import evaluate
 
 from bench.experiment.scenarios import load_scenarios
+from bench.schemes import core, drivers
+from bench.schemes.radau import ATOL, METHOD, RTOL, SolverStats, integrate_period
+from bench.verify.tube import FLOORS, REL_TOL
+
+__all__ = ["REFERENCE_DIR", "COLUMNS", "STORED", "METHOD", "RTOL", "ATOL", "P_VARIANTS",
+           "RECORD_COLUMN", "MASTER_SCHEME", "Case", "cases", "get_case", "integrate_period",
+           "solve_reference", "run_rk4", "compare_records", "Reference", "write_reference",
+           "is_stale", "read_opt", "read_csv", "load_reference", "stored_references",
+           "first_divergence", "predictability", "generate", "paths", "SolverStats"]
+
+_Stats = SolverStats  # the old private name
 
 #: Directory of the stored references.
 REFERENCE_DIR = Path(__file__).with_name("references")
@@ -65,12 +72,6 @@ _C = {c: i for i, c in enumerate(COLUMNS)}
 
 #: Variables stored in the reference CSV files (after ``time``).
 STORED = ("x", "v", "p1", "p2", "F", "u")
-
-#: Default solver settings of the reference.
-METHOD = "Radau"
-RTOL = 1e-10
-#: Absolute tolerances per state component: x [m], v [m/s], p1, p2 [Pa].
-ATOL = (1e-12, 1e-9, 1e-3, 1e-3)
 
 #: Scenarios with a P-controller variant stored as well (name + "_p").
 P_VARIANTS = ("step_rise_0.15s", "step_rise_0.11s", "path")
@@ -145,137 +146,43 @@ def get_case(name):
 
 
 # ----------------------------------------------------------------------------- solver
-class _Stats:
-    def __init__(self):
-        self.nfev = 0
-        self.njev = 0
-        self.events = {"stop_slip": 0, "end_stop": 0, "breakaway": 0, "rest_again": 0}
-
-
-def _event(fn, direction):
-    fn.terminal = True
-    fn.direction = direction
-    return fn
-
-
-def integrate_period(y, mode, u, P, t0, t1, rtol=RTOL, atol=ATOL, method=METHOD, stats=None):
-    """Integrate the plant from (y, mode) over [t0, t1] with command u held.
-
-    ``u`` is saturated to +-u_max here (as plant.advance does).  Returns the
-    new (y, mode); y is a fresh array.
-    """
-    um = P[U_MAX]
-    u = float(min(max(u, -um), um))
-    y = np.array(y, dtype=float)
-    mode = int(mode)
-    t = t0
-    n_events = 0
-    atol = np.asarray(atol, dtype=float)
-    while t1 - t > 1e-14 * max(1.0, abs(t1)):
-        m = mode
-
-        def f(_t, yy, m=m):
-            dy = np.empty(yy.shape[0])
-            plant.rhs(np.ascontiguousarray(yy), m, u, P, dy)
-            return dy
-
-        kinds = []
-        evs = []
-        if m != 0:
-            evs.append(_event(lambda _t, yy: yy[1], -float(m)))
-            kinds.append("stop_slip")
-            if m < 0:
-                evs.append(_event(lambda _t, yy: yy[0], -1.0))
-                kinds.append("end_stop_lo")
-            else:
-                evs.append(_event(lambda _t, yy: yy[0] - P[STROKE], 1.0))
-                kinds.append("end_stop_hi")
-        else:
-            lo, hi = stick_band(y[0], P)
-            if math.isfinite(hi):
-                evs.append(_event(lambda _t, yy, hi=hi: P[A1] * yy[2] - P[A2] * yy[3] - hi, 1.0))
-                kinds.append("break_pos")
-            if math.isfinite(lo):
-                evs.append(_event(lambda _t, yy, lo=lo: P[A1] * yy[2] - P[A2] * yy[3] - lo, -1.0))
-                kinds.append("break_neg")
-        sol = solve_ivp(f, (t, t1), y, method=method, rtol=rtol, atol=atol,
-                        events=evs or None)
-        if stats is not None:
-            stats.nfev += sol.nfev
-            stats.njev += sol.njev
-        if sol.status < 0:
-            raise TraceError(f"reference solver failed at t = {t:.6g} s: {sol.message}")
-        if sol.status == 0:
-            y = sol.y[:, -1].copy()
-            t = t1
-            break
-        # a terminal event: the earliest one
-        te, k = min((sol.t_events[i][0], i) for i in range(len(evs)) if len(sol.t_events[i]))
-        y = sol.y_events[k][0].copy()
-        kind = kinds[k]
-        n_events += 1
-        if n_events > 1000:
-            raise TraceError(f"reference solver: more than 1000 mode events in one period at t = {t:.6g} s")
-        if kind.startswith("break"):
-            y[1] = 0.0
-            mode = 1 if kind == "break_pos" else -1
-            if stats is not None:
-                stats.events["breakaway"] += 1
-        else:
-            if kind == "end_stop_lo":
-                y[0] = 0.0
-            elif kind == "end_stop_hi":
-                y[0] = P[STROKE]
-            y[1] = 0.0
-            new = int(mode_at_rest(P[A1] * y[2] - P[A2] * y[3], y[0], P))
-            if stats is not None:
-                key = "end_stop" if kind.startswith("end") else "stop_slip"
-                if te <= t:
-                    key = "rest_again"
-                stats.events[key] += 1
-            if te <= t and new == mode:
-                # released but pushed straight back, and at rest the force
-                # still says "slide": cannot happen with g continuous at 0
-                raise TraceError(f"reference solver: stuck in mode {mode} at t = {t:.9g} s")
-            mode = new
-        t = te
-    return y, mode
-
-
-def solve_reference(P, Pc, Pt, y0, mode0, n, Ts, rtol=RTOL, atol=ATOL, method=METHOD,
-                    progress=None, stats=None):
+def solve_reference(P, Pc, Pt, y0, mode0, n: int, Ts: float, rtol: float = RTOL, atol=ATOL,
+                    method: str = METHOD, progress=None, stats=None, scheme: str = "gauss-seidel"):
     """The closed loop of n samples on the reference solver: record (n, len(COLUMNS)).
 
     Same master scheme and columns as hydroservo.closed_loop.simulate (sensors
-    exact), plus the friction mode at each sample.
+    exact), plus the friction mode at each sample: the core's trajectory and
+    controller with the Radau plant (:class:`bench.schemes.core.RadauPlant`)
+    in :func:`bench.schemes.drivers.gauss_seidel` (or ``scheme="jacobi"``).
+
+    Parameters
+    ----------
+    P, Pc, Pt : array
+        Plant, controller and trajectory vectors.
+    y0 : array (4,)
+        Initial state.
+    mode0 : int
+        Initial friction mode.
+    n : int
+        Number of samples.
+    Ts : float
+        Sample period, s.
+    rtol, atol, method
+        Solver settings (:func:`bench.schemes.radau.integrate_period`).
+    progress : callable, optional
+        Called with k after every sample.
+    stats : SolverStats, optional
+        Counters to update.
+    scheme : str
+        ``gauss-seidel`` (the bench's) or ``jacobi`` (u_{k-1} over [t_k, t_k+1)).
     """
-    P = np.asarray(P, dtype=float)
-    Pc = np.asarray(Pc, dtype=float)
-    Pt = np.asarray(Pt, dtype=float)
-    y = np.array(y0, dtype=float)
-    mode = int(mode0)
-    cs = np.zeros(N_CSTATE)
-    ref = np.zeros(7)
-    rec = np.empty((n, len(COLUMNS)))
-    for k in range(n):
-        t = k * Ts
-        evaluate(t, Pt, ref)
-        u = control(y[0], y[2], y[3], ref, Pc, cs)
-        r = rec[k]
-        r[0] = t
-        r[1] = u
-        r[2], r[3], r[4] = y[0], y[2], y[3]
-        r[5], r[6], r[7], r[8] = y[0], y[1], y[2], y[3]
-        r[9] = P[A1] * y[2] - P[A2] * y[3]
-        r[10:17] = ref
-        r[17] = cs[S_VHAT]
-        r[18] = cs[S_FD]
-        r[19] = mode
-        if k + 1 < n:
-            y, mode = integrate_period(y, mode, u, P, t, (k + 1) * Ts, rtol, atol, method, stats)
-        if progress is not None:
-            progress(k)
-    return rec
+    bus = drivers.Bus(COLUMNS, n)
+    tr = core.CoreTrajectory(bus, Pt)
+    ctrl = core.CoreController(bus, Pc, ref=tr.ref)
+    plant_ = core.RadauPlant(bus, P, Ts, y0, mode0, rtol, atol, method, stats)
+    run = {"gauss-seidel": drivers.gauss_seidel, "jacobi": drivers.jacobi}[scheme]
+    run(bus, tr, ctrl, plant_, *drivers.uniform_clock(n, Ts), progress=progress)
+    return bus.work[:n].copy()
 
 
 def run_rk4(setup):
@@ -316,10 +223,22 @@ class Reference:
         return [k for k in self.data if k != "time"]
 
 
-def _paths(name, directory):
+def paths(name: str, directory=REFERENCE_DIR) -> dict:
+    """The files of reference ``name``: {csv, opt, json, inp} paths.
+
+    Parameters
+    ----------
+    name : str
+        Reference name.
+    directory : path
+        Reference directory.
+    """
     d = Path(directory)
     return dict(csv=d / f"{name}_ref.csv", opt=d / f"{name}_ref.opt",
                 json=d / f"{name}_ref.json", inp=d / f"{name}_in.csv")
+
+
+_paths = paths  # the old private name
 
 
 def write_reference(name, rec, setup, case, directory=REFERENCE_DIR, extra=None):
@@ -462,7 +381,6 @@ def first_divergence(ref_vars, a_vars, b_vars, time, fraction=HORIZON_FRACTION):
     """First time at which traces a and b differ by more than ``fraction`` of
     the tube half-width of the reference, in any stored variable (None: never).
     Returns (time, variable)."""
-    from bench.verify.tube import FLOORS, REL_TOL
     best = (None, None)
     for v in STORED:
         dy = REL_TOL * float(np.ptp(ref_vars[v])) + FLOORS[v]
@@ -505,7 +423,7 @@ def generate(name, directory=REFERENCE_DIR, rig=None, progress=None, compare=Tru
     """Compute and store one reference; returns (paths, summary dict)."""
     case = get_case(name)
     setup = case.setup(rig)
-    stats = _Stats()
+    stats = SolverStats()
     t0 = _time.perf_counter()
     rec = solve_reference(setup["P"], setup["Pc"], setup["Pt"], setup["y0"], setup["mode0"],
                           setup["n"], setup["Ts"], progress=progress, stats=stats)

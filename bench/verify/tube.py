@@ -45,7 +45,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hydroservo.errors import BenchError
+__all__ = ["REL_TOL", "FLOORS", "DEFAULT_FLOOR", "TubeResult", "envelope", "tube_bounds",
+           "compare", "compare_traces", "LOOSE_VARIABLES", "LOOSE_WINDOW", "LOOSE_FACTOR",
+           "CheckResult", "check_trace"]
 
 #: Relative tolerance of csv-compare (time and value).
 REL_TOL = 0.002
@@ -257,57 +259,12 @@ def check_trace(ref, trace, rel_tol=REL_TOL):
     return out
 
 
-def _trace_from_record(rec, columns):
-    from bench.verify.reference import RECORD_COLUMN, STORED
-    idx = {c: i for i, c in enumerate(columns)}
-    out = {"time": rec[:, idx["time"]]}
-    for v in STORED:
-        col = RECORD_COLUMN[v] if RECORD_COLUMN[v] in idx else v
-        out[v] = rec[:, idx[col]]
-    return out
+_MOVED = ("in_process_runner", "fmu_runner", "check_scenarios", "trace_from_record")
 
 
-def in_process_runner(case):
-    """Run a reference case on hydroservo.closed_loop.simulate (RK4, nominal rig)."""
-    from hydroservo import closed_loop
-    from bench.verify.reference import run_rk4
-    return _trace_from_record(run_rk4(case.setup()), closed_loop.COLUMNS)
-
-
-def fmu_runner(case, fmu_dir=None):
-    """Run a reference case through the FMUs with bench.fmi.master (fmpy)."""
-    from bench.fmi import master
-    rec = master.run_fmus(case.scenario, controller=case.controller, fmu_dir=fmu_dir)
-    return {"time": np.asarray(rec["time"]), **{v: np.asarray(rec[v]) for v in
-                                                ("x", "v", "p1", "p2", "F", "u")}}
-
-
-def check_scenarios(names=None, runner=in_process_runner, directory=None, progress=None,
-                    rel_tol=REL_TOL):
-    """Run every named reference case (default: all stored) with ``runner``
-    (a callable Case -> trace dict) and tube-check it: list of CheckResult."""
-    from bench.verify import reference as refmod
-    directory = refmod.REFERENCE_DIR if directory is None else directory
-    stored = refmod.stored_references(directory)
-    names = stored if names is None else list(names)
-    results = []
-    for name in names:
-        ref = refmod.load_reference(name, directory)
-        case = refmod.get_case(name)
-        if refmod.is_stale(ref, case):
-            res = TubeResult("-", False, np.inf, np.nan, np.nan, np.nan, np.nan, 1.0, 0, False,
-                             "stale reference: the scenario, controller or rig changed since it was "
-                             f"made (python -m bench reference --regenerate --only {name})")
-            results.append(CheckResult(name, "stale", res))
-            continue
-        try:
-            trace = runner(case)
-        except BenchError as exc:  # the run failed: a failed row, the others go on
-            res = TubeResult("-", False, np.inf, np.nan, np.nan, np.nan, np.nan, 1.0, 0, False,
-                             f"run failed: {exc}")
-            results.append(CheckResult(name, "run", res))
-        else:
-            results.extend(check_trace(ref, trace, rel_tol))
-        if progress is not None:
-            progress(name)
-    return results
+def __getattr__(name):
+    """The scenario checks moved to :mod:`bench.verify.check` (importable here too)."""
+    if name in _MOVED or name == "_trace_from_record":
+        from bench.verify import check
+        return getattr(check, name.lstrip("_"))
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
