@@ -124,6 +124,9 @@ class OutputSet:
         Destination (checked with :func:`check_dir`).
     names : sequence of str
         File names of the set; the LAST one is the commit file.
+    stale : sequence of str
+        Files of an older set of this name that the new set does not have
+        (removed with the old set).
 
     Use::
 
@@ -133,9 +136,10 @@ class OutputSet:
         # on a clean exit the set is renamed into place; on an error nothing changes
     """
 
-    def __init__(self, directory: str | Path, names: list[str]) -> None:
+    def __init__(self, directory: str | Path, names: list[str], stale: tuple = ()) -> None:
         self.directory = check_dir(directory)
         self.names = list(names)
+        self.stale = [n for n in stale if n not in self.names]
         self.stage: Path | None = None
 
     def path(self, name: str) -> Path:
@@ -151,7 +155,7 @@ class OutputSet:
     def _clean_leftovers(self) -> None:
         commit = self.directory / self.names[-1]
         if not commit.exists():
-            for n in self.names[:-1]:
+            for n in self.names[:-1] + self.stale:
                 try:
                     (self.directory / n).unlink()
                 except FileNotFoundError:
@@ -176,7 +180,7 @@ class OutputSet:
                 raise RuntimeError(f"output set member {n} was not written")
         try:
             # the old set disappears commit-file first, then the new appears commit-file last
-            for n in [self.names[-1]] + self.names[:-1]:
+            for n in [self.names[-1]] + self.names[:-1] + self.stale:
                 try:
                     (self.directory / n).unlink()
                 except FileNotFoundError:

@@ -1,7 +1,17 @@
-"""Figures of a closed-loop record (matplotlib, Agg backend: no display needed)."""
+"""Figures of a closed-loop record or of any trace (matplotlib, Agg backend: no display needed)."""
+from __future__ import annotations
+
 from pathlib import Path
 
 import numpy as np
+
+__all__ = ["plot_record", "plot_trace", "DEFAULT_VARS"]
+
+#: Columns :func:`plot_trace` draws when none are named (those the trace has).
+DEFAULT_VARS = ("x", "x_ref", "F", "F_ref", "p1", "p2", "u")
+#: Display scale of each SI unit: (factor, shown unit).
+_DISPLAY = {"m": (1e3, "mm"), "Pa": (1e-5, "bar"), "N": (1.0, "N"), "m/s": (1.0, "m/s"),
+            "1": (1.0, "1"), "s": (1.0, "s")}
 
 
 def _pyplot():
@@ -9,6 +19,77 @@ def _pyplot():
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
     return plt
+
+
+def _save(fig, path, plt, dpi=100):
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{path.suffix}")
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        tmp.replace(path)
+    finally:
+        plt.close(fig)
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def plot_trace(trace, path: str | Path, variables: list[str] | None = None,
+               title: str | None = None) -> Path:
+    """Write a figure (PNG or SVG, by the suffix of ``path``) of a trace's columns.
+
+    Parameters
+    ----------
+    trace : bench.traces.Trace
+        Any trace the bench wrote or read.
+    path : str or Path
+        ``.png`` (drawn at 2x, 200 dpi) or ``.svg``; written atomically.
+    variables : list of str, optional
+        Columns to draw (default: those of :data:`DEFAULT_VARS` the trace
+        has, leaving out optional columns that are zero throughout).  Columns of one unit share a panel; positions are shown in
+        mm and pressures in bar.
+    title : str, optional
+        Figure title (default the file name and the sidecar's experiment).
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    from bench.traces import UNITS
+    from hydroservo.errors import TraceError
+
+    plt = _pyplot()
+    names = list(variables) if variables else [
+        v for v in DEFAULT_VARS if v in ("u", "x", "p1", "p2")
+        or (v in trace.extra and np.any(trace.extra[v] != 0.0))]   # an all-zero reference: left out
+    units = dict(UNITS)
+    if trace.sidecar and isinstance(trace.sidecar.get("units"), dict):
+        units.update({k: str(v) for k, v in trace.sidecar["units"].items()})
+    for n in names:
+        if n == "time":
+            raise TraceError(f"{trace.path}: --vars: 'time' is the x axis, not a variable")
+        trace.column(n)  # a TraceError names the missing column and the ones there are
+    panels = {}
+    for n in names:
+        panels.setdefault(units.get(n, "?"), []).append(n)
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.2 * len(panels) + 0.8), sharex=True,
+                             squeeze=False, constrained_layout=True)
+    for ax, (unit, cols) in zip(axes[:, 0], panels.items()):
+        scale, shown = _DISPLAY.get(unit, (1.0, unit))
+        for n in cols:
+            ax.plot(trace.time, trace.column(n) * scale, lw=1.0,
+                    ls="--" if n.endswith("_ref") else "-", label=n)
+        ax.set_ylabel(f"{', '.join(cols)} [{shown}]" if shown not in ("1", "?") else ", ".join(cols),
+                      fontsize=10)
+        ax.legend(loc="best", fontsize=9)
+        ax.grid(True, lw=0.3)
+        ax.tick_params(labelsize=9)
+    axes[-1, 0].set_xlabel("time [s]", fontsize=10)
+    exp = (trace.sidecar or {}).get("experiment")
+    fig.suptitle(title or (f"{Path(trace.path).name}" + (f" ({exp})" if exp else "")), fontsize=11)
+    return _save(fig, path, plt, dpi=200)
 
 
 def plot_record(record, path, title=None):

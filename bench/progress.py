@@ -18,7 +18,8 @@ Usage::
 A bar appears only after ``delay`` seconds (default 5 s, so short commands
 print nothing), shows elapsed time, rate and ETA when ``total`` is known
 (elapsed only otherwise), and is off with ``-q``, with ``enabled=False`` or
-when ``BENCH_PROGRESS=0`` is in the environment.
+when ``BENCH_PROGRESS=0`` is in the environment (``BENCH_PROGRESS_DELAY=S``
+changes the delay, e.g. 0 in tests).
 """
 from __future__ import annotations
 
@@ -93,6 +94,7 @@ class Progress:
         if enabled is None or enabled:
             enabled = _level >= 0 and os.environ.get("BENCH_PROGRESS", "1") != "0"
         self._bar = None
+        delay = float(os.environ.get("BENCH_PROGRESS_DELAY", delay))
         if enabled:
             from tqdm import tqdm
             self._bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, delay=delay,

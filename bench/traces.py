@@ -1,9 +1,13 @@
-"""Recorded traces: the exchange format of ``shared/data/FORMAT.md``.
+"""Recorded traces: the exchange format of ``docs/FORMAT.md``.
 
-A trace is a CSV file (``#`` comment lines, one header line, one row per
-sample) with the required columns ``time, u, x, p1, p2`` in any order, and
-optional ones (``x_ref``, ``F_ref``, ``v``, anything else), plus an optional
-sidecar ``NAME.json`` beside ``NAME.csv``.
+A trace is a CSV file (one header line, one row per sample; ``#`` comment
+lines before the header are still read, but not written unless asked) with
+the required columns ``time, u, x, p1, p2`` in any order, and optional ones
+(``x_ref``, ``F_ref``, ``v``, anything else), plus an optional sidecar
+``NAME.json`` beside ``NAME.csv`` that holds the metadata, the comments and
+the ``units`` of the columns.  Written traces are read as they are by
+``fmpy.util.read_csv``, ``numpy.genfromtxt(names=True)`` and pandas.
+Gzip-compressed traces (``NAME.csv.gz``, sidecar ``NAME.json``) are read too.
 
 :func:`read_trace` checks a file strictly and raises
 :class:`hydroservo.errors.TraceError` naming the file, the column and the
@@ -11,6 +15,9 @@ line (1-based, counting comment and header lines) at fault.
 :func:`write_trace` writes the format atomically (a temporary file renamed
 over the target), so a reader never sees a half-written trace.
 """
+from __future__ import annotations
+
+import gzip
 import json
 import math
 import os
@@ -21,6 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from hydroservo.errors import TraceError
+
+__all__ = ["Trace", "read_trace", "write_trace", "atomic_write", "sidecar_path", "REQUIRED",
+           "OPTIONAL", "UNITS", "MIN_ROWS", "MAX_BYTES"]
 
 #: Required columns, in the order :func:`write_trace` writes them.
 REQUIRED = ("time", "u", "x", "p1", "p2")
@@ -34,6 +44,13 @@ TIME_RTOL = 1e-6
 NOMINAL_SUPPLY = 6.895e6
 #: Largest plausible position, m (the longest stroke the model accepts).
 X_MAX = 5.0
+#: Largest trace file read, bytes (after decompression): about 2.5M rows of 8 columns.
+MAX_BYTES = 256 * 1024 * 1024
+#: SI unit of each column the bench writes ("1": dimensionless); the sidecar's ``units``.
+UNITS = {"time": "s", "u": "1", "x": "m", "p1": "Pa", "p2": "Pa", "x_ref": "m", "F_ref": "N",
+         "v": "m/s", "x_true": "m", "p1_true": "Pa", "p2_true": "Pa", "F": "N", "v_ref": "m/s",
+         "a_ref": "m/s2", "j_ref": "m/s3", "F_ref_dot": "N/s", "u_ref": "1", "v_est": "m/s",
+         "F_d": "N"}
 
 _POSITION = {"x", "x_ref", "x_true"}
 _PRESSURE = {"p1", "p2", "p1_true", "p2_true"}
@@ -80,9 +97,52 @@ class Trace:
                          f"(has {', '.join(REQUIRED + tuple(self.extra))})")
 
 
-def sidecar_path(path):
-    """NAME.json beside NAME.csv."""
-    return Path(path).with_suffix(".json")
+def sidecar_path(path: str | Path) -> Path:
+    """NAME.json beside NAME.csv (or NAME.csv.gz).
+
+    Parameters
+    ----------
+    path : str or Path
+        The trace file.
+
+    Returns
+    -------
+    Path
+        Its sidecar.
+    """
+    path = Path(path)
+    if path.suffix == ".gz":
+        path = path.with_suffix("")
+    return path.with_suffix(".json")
+
+
+def _read_text(path):
+    """The text of a trace, plain or gzip, with its size bounded by MAX_BYTES."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(2)
+            fh.seek(0)
+            if head == b"\x1f\x8b":
+                try:
+                    with gzip.GzipFile(fileobj=fh) as gz:
+                        data = gz.read(MAX_BYTES + 1)
+                except (OSError, EOFError) as exc:
+                    raise TraceError(f"{path}: not a readable gzip file ({exc})") from None
+            else:
+                data = fh.read(MAX_BYTES + 1)
+    except TraceError:
+        raise
+    except OSError as exc:
+        raise TraceError(f"{path}: cannot read trace ({(exc.strerror or str(exc)).lower()})") from None
+    if len(data) > MAX_BYTES:
+        raise TraceError(f"{path}: more than {MAX_BYTES // 2**20} MiB of text, the limit of a trace; "
+                         f"cut it into shorter traces")
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise TraceError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
 
 
 def _guess_pressure_unit(peak, ps):
@@ -92,19 +152,29 @@ def _guess_pressure_unit(peak, ps):
     return min(_PRESSURE_UNITS, key=lambda u: abs(math.log(max(peak, 1e-30) * u[1]) - target))[0]
 
 
-def read_trace(path, supply_pressure=None, x_max=X_MAX):
+def read_trace(path: str | Path, supply_pressure: float | None = None,
+               x_max: float = X_MAX) -> Trace:
     """Read and check one trace; a :class:`TraceError` says what is wrong where.
 
-    ``supply_pressure`` (Pa, default the nominal rig's) scales the check that
-    pressures are in Pa rather than bar, MPa or kPa.
+    Parameters
+    ----------
+    path : str or Path
+        ``NAME.csv`` or ``NAME.csv.gz`` (gzip is recognised by its magic
+        bytes), with or without a ``#`` preamble; the sidecar ``NAME.json``
+        is read when it is there.
+    supply_pressure : float, optional
+        Pa, default the nominal rig's; scales the check that pressures are
+        in Pa rather than bar, MPa or kPa.
+    x_max : float
+        Largest plausible position, m (larger looks like mm).
+
+    Returns
+    -------
+    Trace
+        The checked trace in SI units.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise TraceError(f"{path}: cannot read trace ({exc.strerror or exc})") from None
-    except UnicodeDecodeError as exc:
-        raise TraceError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    text = _read_text(path)
     lines = text.splitlines()
     comments = []
     i = 0
@@ -193,6 +263,9 @@ def read_trace(path, supply_pressure=None, x_max=X_MAX):
 
     ps = NOMINAL_SUPPLY if supply_pressure is None else float(supply_pressure)
     peak = max(float(np.max(np.abs(data["p1"]))), float(np.max(np.abs(data["p2"]))))
+    if peak == 0.0:
+        raise TraceError(f"{path}, columns 'p1', 'p2': every pressure is 0: the trace holds no "
+                         f"pressure measurement (the format wants gauge pressures in Pa)")
     if peak < 1e-3 * ps:
         unit = _guess_pressure_unit(peak, ps)
         raise TraceError(f"{path}, columns 'p1', 'p2': pressures peak at {peak:.6g}, far below the "
@@ -209,6 +282,13 @@ def read_trace(path, supply_pressure=None, x_max=X_MAX):
                          f"[-1, 1] (the valve command is normalised)")
 
     sidecar = _read_sidecar(path, rate)
+    if sidecar is not None:
+        more = sidecar.get("comments", [])
+        if isinstance(more, str):
+            more = [more]
+        if not isinstance(more, list):
+            raise TraceError(f"{sidecar_path(path)}: comments must be a list of strings")
+        comments = comments + [str(c) for c in more]
     extra = {k: v for k, v in data.items() if k not in REQUIRED}
     return Trace(path, t, data["u"], data["x"], data["p1"], data["p2"], extra, rate,
                  comments, sidecar, ignored)
@@ -233,6 +313,13 @@ def _read_sidecar(path, rate):
         if abs(r - rate) > TIME_RTOL * rate * 10:
             raise TraceError(f"{side}: rate = {r!r} Hz disagrees with the time step of {path.name} "
                              f"({rate:.9g} Hz)")
+    units = meta.get("units", {})
+    if not isinstance(units, dict):
+        raise TraceError(f"{side}: units must be an object {{column: unit}}, not {type(units).__name__}")
+    for col, want in UNITS.items():
+        if col in units and col in set(REQUIRED) | set(OPTIONAL) and units[col] != want:
+            raise TraceError(f"{side}: units: column '{col}' is in {units[col]!r}; the format "
+                             f"wants {want!r} (convert the column)")
     return meta
 
 
@@ -252,8 +339,17 @@ def _umask():
     return mask
 
 
-def atomic_write(path, text):
-    """Write text to path through a temporary file renamed over it (never half-written)."""
+def atomic_write(path: str | Path, text: str) -> None:
+    """Write text to path through a temporary file renamed over it (never half-written).
+
+    Parameters
+    ----------
+    path : str or Path
+        The file; its folder is made if missing.  The temporary file is in
+        the same folder (no rename across file systems).
+    text : str
+        UTF-8 content.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -272,15 +368,39 @@ def atomic_write(path, text):
         raise
 
 
-def write_trace(path, columns, comments=(), sidecar=None):
+def write_trace(path: str | Path, columns: dict, comments: tuple | list = (),
+                sidecar: dict | None = None, units: dict | None = None,
+                preamble: bool = False) -> Path:
     """Write ``columns`` ({name: 1-D array}) as a trace at ``path``.
 
-    Required columns first in the format's order, then the others in the
-    mapping's order.  Time with 6 decimals (more if the step needs them),
-    positions 7 decimals (0.1 um, far below a 16-bit step of a 1.22 m
-    stroke), pressures 0.1 Pa, anything else 9 significant digits.
-    ``sidecar`` (a dict) is written as NAME.json beside the file.  Returns
-    the path.
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+    columns : dict
+        {name: 1-D array}; required columns first in the format's order,
+        then the others in the mapping's order.  Time with 6 decimals (more
+        if the step needs them), positions 7 decimals (0.1 um, far below a
+        16-bit step of a 1.22 m stroke), pressures 0.1 Pa, anything else 9
+        significant digits.
+    comments : sequence of str
+        Free text; kept in the sidecar's ``comments`` (or as ``#`` lines
+        before the header with ``preamble``).
+    sidecar : dict, optional
+        Metadata written as NAME.json beside the file, with ``units``
+        ({column: SI unit}, from :data:`UNITS` and ``units``) added.  A
+        sidecar is also written when there are comments.
+    units : dict, optional
+        Units of columns that :data:`UNITS` does not know.
+    preamble : bool
+        Write the comments as ``#`` lines (the old layout; fmpy and numpy's
+        ``names=True`` do not read it).
+
+    Returns
+    -------
+    Path
+        ``path``.  The sidecar is written first, the CSV last, each
+        atomically.
     """
     path = Path(path)
     missing = [c for c in REQUIRED if c not in columns]
@@ -300,18 +420,23 @@ def write_trace(path, columns, comments=(), sidecar=None):
         time_fmt = "%.12f"
     row_fmt = ",".join(_format_of(c, time_fmt) for c in names)
     out = []
-    for line in comments:
-        for part in str(line).splitlines() or [""]:
-            out.append(f"# {part}".rstrip())
+    lines = [part for line in comments for part in (str(line).splitlines() or [""])]
+    if preamble:
+        out.extend(f"# {part}".rstrip() for part in lines)
     out.append(",".join(names))
     table = np.column_stack(arrays)
     out.extend(row_fmt % tuple(row) for row in table.tolist())
     out.append("")
     path.parent.mkdir(parents=True, exist_ok=True)
+    if sidecar is not None or (lines and not preamble):
+        meta = dict(sidecar or {})
+        if lines and not preamble:
+            meta["comments"] = list(meta.get("comments", [])) + lines
+        known = {**UNITS, **(units or {})}
+        meta["units"] = {**{c: known[c] for c in names if c in known}, **meta.get("units", {})}
+        atomic_write(sidecar_path(path), json.dumps(meta, indent=2, sort_keys=False,
+                                                    default=_json_default) + "\n")
     atomic_write(path, "\n".join(out))
-    if sidecar is not None:
-        atomic_write(sidecar_path(path), json.dumps(sidecar, indent=2, sort_keys=False,
-                                                     default=_json_default) + "\n")
     return path
 
 

@@ -152,3 +152,127 @@ def test_fmu_error_is_one_line_and_exit_2(fmu_dir, tmp_path, monkeypatch, capsys
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "NonlinearController" in err[0] and "kF = inf" in err[0], err
     assert not (tmp_path / "o").exists()
+
+
+# --- issue 15: CLI conventions ---------------------------------------------------------
+
+def test_version():
+    from bench import __version__
+    code, out, err = bench("--version")
+    assert code == 0 and out.strip() == f"hydroservo-bench {__version__}"
+
+
+def test_every_command_has_quiet_and_verbose():
+    from bench.cli import build_parser
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    assert len(sub.choices) >= 14
+    for name, p in sub.choices.items():
+        opts = p._option_string_actions
+        assert {"-q", "--quiet", "-v", "--verbose"} <= set(opts), name
+        assert opts["-q"].dest == "quiet" and opts["-v"].dest == "verbose", name
+    code, out, err = bench("list", "-q")
+    assert code == 0 and out.count("\n") == len(load_scenarios()) and err == ""
+
+
+def test_help_points_at_the_format_doc_in_the_repository():
+    code, out, err = bench("--help")
+    assert code == 0 and "docs/FORMAT.md" in out
+    text = (ROOT / "docs" / "FORMAT.md").read_text(encoding="utf-8")
+    for col in REQUIRED:
+        assert f"`{col}`" in text
+    assert "units" in text and "fmpy" in text and ".csv.gz" in text
+
+
+def test_entry_point_is_installed():
+    from importlib.metadata import entry_points
+    eps = {e.name: e.value for e in entry_points(group="console_scripts")}
+    assert eps.get("hydroservo-bench") == "bench.cli:main"
+
+
+def test_list_verbose_shows_figure_controller_friction_and_gains():
+    code, out, err = bench("list", "-v")
+    assert code == 0, err
+    lines = out.splitlines()
+    scenarios = load_scenarios()
+    assert len(lines) == 2 * len(scenarios)
+    by_name = {lines[2 * i].split()[0]: lines[2 * i + 1] for i in range(len(scenarios))}
+    d = by_name["force_sine_6hz"]
+    assert "figure Fig. 8" in d and "controller force" in d and "friction estimate coulomb" in d
+    assert "kF = 150" in d
+    d = by_name["position_sine_2hz"]
+    assert "figure Fig" in d and "controller nonlinear" in d
+    for g in ("kF = ", "kp = ", "kv = "):
+        assert g in d
+    for name, sc in scenarios.items():       # every scenario that names a figure shows it
+        assert ("figure Fig" in by_name[name]) == ("Fig" in sc.description), name
+    d = by_name["check"]
+    assert "controller p" in d and "kP = " in d and "figure -" in d
+
+
+def test_results_on_stdout_progress_on_stderr(tmp_path):
+    """A sweep with the progress line forced on: stdout holds only the results."""
+    spec = tmp_path / "s.toml"
+    spec.write_text('[sweep]\nscenarios = ["position_sine_4hz"]\nduration = 0.1\nchunk = 1\n'
+                    'levels = [-0.1, 0.1]\n[[parameter]]\ntarget = "model.mass"\n')
+    env = dict(os.environ, BENCH_PROGRESS_DELAY="0")
+    r = subprocess.run([sys.executable, "-m", "bench", "sweep", str(spec), "--in-process",
+                        "--out", str(tmp_path / "o")], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300, env=env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines()[0].startswith("complete: 3/3 cases")
+    assert "sweep" in r.stderr and "case" in r.stderr and "<" in r.stderr   # elapsed<ETA
+    assert "sweep:" not in r.stdout
+    r = subprocess.run([sys.executable, "-m", "bench", "sweep", str(spec), "--in-process", "-q",
+                        "--out", str(tmp_path / "q")], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300, env=env)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+
+
+def test_out_is_a_directory_with_a_documented_default():
+    from bench.cli import build_parser
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    for name in ("record", "identify", "sweep", "plot"):
+        text = " ".join(sub.choices[name].format_help().split())
+        assert "--out DIR" in text and "default: out/" in text, name
+
+
+def test_errors_show_plain_numbers_not_numpy_reprs(tmp_path):
+    """A trace starting at t = 0.5 s: the message says 0.5, never np.float64(0.5)."""
+    rows = [f"{0.5 + k * 0.002:.6f},0.01,0.61,3100000.0,4100000.0" for k in range(20)]
+    p = tmp_path / "late.csv"
+    p.write_text("time,u,x,p1,p2\n" + "\n".join(rows) + "\n")
+    code, out, err = bench("identify", p, "--out", tmp_path / "o")
+    assert code == 2 and "np." not in err and "at 0.5 s" in err, err
+    from bench.cli import format_error
+    from hydroservo.errors import BenchError
+    msg = format_error(BenchError(f"x = {np.float64(1.0)!r}, n = {np.int64(3)!r}, "
+                                  f"v = {[np.float32(2.5)]}"))
+    assert msg == "error: x = 1.0, n = 3, v = [2.5]"
+
+
+def test_plot_writes_png_and_svg(tmp_path):
+    code, out, err = bench("record", "check", "--out", tmp_path)
+    assert code == 0, err
+    trace = tmp_path / "check.csv"
+    code, out, err = bench("plot", trace, "--vars", "x,x_ref,p1", "--out", tmp_path / "f.svg")
+    assert code == 0, err
+    svg = (tmp_path / "f.svg").read_text()
+    assert out.strip() == str(tmp_path / "f.svg") and svg.lstrip().startswith("<?xml") and "<svg" in svg
+    code, out, err = bench("plot", trace, "--out", tmp_path / "figs")
+    assert code == 0, err
+    assert (tmp_path / "figs" / "check.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    code, out, err = bench("plot", trace, "--vars", "x,nope", "--out", tmp_path / "g.png")
+    assert code == 2 and "no column 'nope'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "g.png").exists()
+    # a gzip trace plots too
+    import gzip
+    (tmp_path / "z.csv.gz").write_bytes(gzip.compress(trace.read_bytes()))
+    code, out, err = bench("plot", tmp_path / "z.csv.gz", "--out", tmp_path / "figs")
+    assert code == 0 and (tmp_path / "figs" / "z.png").is_file(), err
+
+
+def test_broken_pipe_is_quiet():
+    r = subprocess.run(f"{sys.executable} -m bench list -v | head -1", shell=True, cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in r.stderr and r.stdout.count("\n") == 1

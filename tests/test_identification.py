@@ -181,3 +181,33 @@ def test_identify_command_bad_excitation_is_one_line_error(rig, tmp_path, capsys
     err = capsys.readouterr().err
     assert err.startswith("error: c2") and "never negative" in err
     assert not (tmp_path / "r.toml").exists()
+
+
+def test_identify_out_checked_before_the_traces_are_read(tmp_path):
+    """Issue 17: `identify --out` a directory is one line naming it, exit 2, before any work."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    d = tmp_path / "rig.toml"
+    d.mkdir()
+    r = subprocess.run([sys.executable, "-m", "bench", "identify", str(tmp_path / "missing.csv"),
+                        "--out", str(d)], cwd=root, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.strip() == f"error: --out {d}: is a directory, not a file", r.stderr
+    f = tmp_path / "afile"
+    f.write_text("x")
+    r = subprocess.run([sys.executable, "-m", "bench", "identify", str(tmp_path / "missing.csv"),
+                        "--out", str(f / "rig.toml")], cwd=root, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and str(f) in r.stderr and "is a file, not a directory" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_identify_out_directory_default_names(rig, tmp_path, capsys):
+    from bench.cli import main
+    from bench.traces import write_trace
+    p = write_trace(tmp_path / "sweep.csv", record_columns(_sweep(rig, 0.0, 0.2, 2.0)))
+    out = tmp_path / "ident"
+    assert main(["identify", str(p), "--out", str(out)]) == 0
+    assert sorted(f.name for f in out.iterdir()) == ["identified.toml"]
+    assert load_rig(out / "identified.toml")["stroke"] == rig["stroke"]

@@ -1,6 +1,9 @@
 """``python -m bench record``: a trace in the exchange format, a blind sidecar,
 and the withheld effect settings beside it."""
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,8 +14,16 @@ from bench.traces import read_trace
 from hydroservo.plant import substeps
 from hydroservo.rig import nominal_rig
 
+ROOT = Path(__file__).resolve().parents[1]
 QX = 1.22 / 65536
 QP = 20.7e6 / 65536
+
+
+def bench(*args, timeout=120):
+    """python -m bench ARGS in a fresh process: (returncode, stdout, stderr)."""
+    r = subprocess.run([sys.executable, "-m", "bench", *map(str, args)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=timeout)
+    return r.returncode, r.stdout, r.stderr
 
 
 def record(tmp_path, *extra, name="TRACE.csv", scenario="check"):
@@ -82,7 +93,9 @@ def test_record_same_seed_identical_files(leakage_trace, tmp_path):
     status, c = record(tmp_path, "--effects", "leakage", "--seed", "2")
     assert status == 0
     assert c.read_bytes() != a.read_bytes()
-    assert c.with_suffix(".json").read_bytes() == a.with_suffix(".json").read_bytes()
+    side_a, side_c = (json.loads(f.with_suffix(".json").read_text()) for f in (a, c))
+    assert side_a.pop("trace_sha256") != side_c.pop("trace_sha256")   # each names its own CSV
+    assert side_a == side_c
     ta, tc = read_trace(a), read_trace(c)
     assert 0 < np.abs(ta.x - tc.x).max() < 2e-4
 
@@ -115,12 +128,57 @@ def test_record_bad_effect_exit_2_one_line(tmp_path, capsys, effects, fragment):
     assert not list(tmp_path.iterdir())           # nothing written
 
 
-def test_record_needs_out_and_lists_effects(tmp_path, capsys):
-    assert main(["record", "check"]) == 2
-    assert "--out" in capsys.readouterr().err
-    assert main(["record", "check", "--list-effects"]) == 0
-    listing = capsys.readouterr().out
+def test_record_needs_a_scenario_and_lists_effects_without_one(tmp_path, capsys):
+    assert main(["record", "--out", str(tmp_path)]) == 2
+    assert "SCENARIO is required" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
+    code, listing, err = bench("record", "--list-effects")      # as the README says
+    assert code == 0, err
     for eff in EFFECTS.values():
         assert eff.name in listing
         for par in eff.parameters:
             assert f"{par.name} = {par.default:g}" in listing
+
+
+def test_record_set_is_consistent_and_out_is_a_directory(tmp_path):
+    """--out DIR: SCENARIO.csv, .json and .effects.json, tied by the CSV's SHA-256."""
+    from bench.recording import file_sha256
+    code, out, err = bench("record", "check", "--effects", "leakage", "--out", tmp_path / "d")
+    assert code == 0, err
+    d = tmp_path / "d"
+    assert sorted(f.name for f in d.iterdir()) == ["check.csv", "check.effects.json", "check.json"]
+    digest = file_sha256(d / "check.csv")
+    assert json.loads((d / "check.json").read_text())["trace_sha256"] == digest
+    assert json.loads((d / "check.effects.json").read_text())["trace_sha256"] == digest
+    assert str(d / "check.csv") in out and err == ""
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--seed", "-1"], "--seed -1 must be between 0 and"),
+    (["--jitter", "nan"], "--jitter nan must be a number in [0, 0.5)"),
+    (["--jitter", "-0.1"], "--jitter -0.1 must be"),
+])
+def test_record_bad_numbers_exit_2_before_running(tmp_path, args, fragment):
+    code, out, err = bench("record", "check", *args, "--out", tmp_path / "o")
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and fragment in lines[0], err
+    assert not (tmp_path / "o").exists()
+
+
+def test_record_out_errors_are_one_line_before_running(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("not a directory")
+    code, out, err = bench("record", "check", "--out", f)
+    assert code == 2 and err.strip() == f"error: --out {f}: is a file, not a directory", err
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        code, out, err = bench("record", "check", "--out", ro)
+    finally:
+        ro.chmod(0o755)
+    import os
+    if os.geteuid() == 0:                      # root writes anyway: then it must succeed
+        assert code == 0, err
+    else:
+        assert code == 2 and str(ro) in err and len(err.strip().splitlines()) == 1, err

@@ -65,7 +65,11 @@ def test_roundtrip_preserves_values_and_quantisation(tmp_path):
                     sidecar=side)
     tr = read_trace(p)
     assert tr.comments == ["made by a test", "second line"]
-    assert tr.sidecar == side
+    # metadata, comments and units live in the sidecar; the CSV starts with its header
+    assert tr.sidecar == {**side, "comments": ["made by a test", "second line"],
+                          "units": {"time": "s", "u": "1", "x": "m", "p1": "Pa", "p2": "Pa",
+                                    "x_ref": "m", "F_d": "N"}}
+    assert p.read_text().splitlines()[0] == "time,u,x,p1,p2,x_ref,F_d"
     assert tr.rate == pytest.approx(500.0, rel=1e-12)
     np.testing.assert_array_equal(tr.time, cols["time"])
     np.testing.assert_array_equal(tr.u, cols["u"])
@@ -262,4 +266,77 @@ def test_bad_sidecar(tmp_path):
         read_trace(p)
     sidecar_path(p).write_text(json.dumps([1, 2]))
     with pytest.raises(TraceError, match="JSON object"):
+        read_trace(p)
+
+
+def test_written_trace_is_read_by_fmpy_numpy_and_pandas(tmp_path):
+    """Issue 15: no '#' preamble by default, so other tools read the CSV as it is."""
+    import pandas as pd
+    from fmpy.util import read_csv
+
+    cols = columns()
+    p = write_trace(tmp_path / "t.csv", cols, comments=["a note"], sidecar={"rate": 500.0})
+    names = list(REQUIRED) + ["x_ref", "F_d"]
+    fm = read_csv(p)
+    assert list(fm.dtype.names) == names
+    gen = np.genfromtxt(p, delimiter=",", names=True)
+    assert list(gen.dtype.names) == names
+    df = pd.read_csv(p)
+    assert list(df.columns) == names
+    for name in names:
+        np.testing.assert_allclose(fm[name], gen[name], rtol=0, atol=0)
+        np.testing.assert_allclose(df[name].to_numpy(), gen[name], rtol=0, atol=0)
+    np.testing.assert_allclose(fm["p1"], cols["p1"], atol=0.05, rtol=0)
+    # the units are in the sidecar, where the format documents them
+    side = json.loads(sidecar_path(p).read_text())
+    assert side["units"]["p1"] == "Pa" and side["units"]["x"] == "m" and side["units"]["F_d"] == "N"
+    assert side["comments"] == ["a note"]
+
+
+def test_preamble_is_written_only_when_asked_and_still_read(tmp_path):
+    p = write_trace(tmp_path / "old.csv", columns(), comments=["old style"], preamble=True)
+    assert p.read_text().startswith("# old style\ntime,")
+    assert read_trace(p).comments == ["old style"]
+
+
+def test_gzip_trace_is_read_with_its_sidecar(tmp_path):
+    import gzip
+    p = write_trace(tmp_path / "g.csv", columns(), sidecar={"experiment": "gz", "rate": 500.0})
+    gz = tmp_path / "g.csv.gz"
+    gz.write_bytes(gzip.compress(p.read_bytes()))
+    p.unlink()
+    assert sidecar_path(gz) == tmp_path / "g.json"
+    tr = read_trace(gz)
+    ref = columns()
+    np.testing.assert_array_equal(tr.time, ref["time"])
+    assert tr.sidecar["experiment"] == "gz"
+    # a gzip file that is cut is one clear error, not "not UTF-8"
+    cut = tmp_path / "cut.csv.gz"
+    cut.write_bytes(gz.read_bytes()[:40])
+    with pytest.raises(TraceError, match="not a readable gzip file"):
+        read_trace(cut)
+
+
+def test_all_zero_pressures_are_not_mistaken_for_a_unit(tmp_path):
+    rows = [f"{k * 0.002:.6f},0.01,0.61,0.0,0.0" for k in range(20)]
+    p = write_csv(tmp_path / "z.csv", "time,u,x,p1,p2", rows)
+    with pytest.raises(TraceError) as exc:
+        read_trace(p)
+    msg = str(exc.value)
+    assert "every pressure is 0" in msg and "MPa" not in msg
+
+
+def test_sidecar_units_must_be_the_formats(tmp_path):
+    p = write_trace(tmp_path / "u.csv", columns(), sidecar={"rate": 500.0})
+    side = json.loads(sidecar_path(p).read_text())
+    side["units"]["p1"] = "bar"
+    sidecar_path(p).write_text(json.dumps(side))
+    with pytest.raises(TraceError, match="column 'p1' is in 'bar'; the format wants 'Pa'"):
+        read_trace(p)
+
+
+def test_binary_file_is_one_error(tmp_path):
+    p = tmp_path / "b.csv"
+    p.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(TraceError, match="not UTF-8 text"):
         read_trace(p)

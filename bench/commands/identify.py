@@ -5,12 +5,14 @@ least squares of eqs. (19)-(21); constant-command traces (one constant u
 each, started at a stroke end) give the friction-velocity curve of Fig. 6,
 the controller's 8-point table and the Coulomb levels.  Writes the
 identified rig (layout of nominal.toml) and, when there are constant-command
-traces, the table beside it as RIG.friction.csv (columns v, g), both
-atomically, and prints identified against starting values.
+traces, the table beside it as RIG.friction.csv (columns v, g), as one
+output set (both or neither; bench.outputs.OutputSet), and prints identified
+against starting values.  ``--out`` is a directory (default ``out/``, files
+``identified.toml`` and ``identified.friction.csv``); a path ending in
+``.toml`` names the rig file itself.  The destination is checked before the
+traces are read.
 """
 from pathlib import Path
-
-from bench.traces import atomic_write
 
 NAME = "identify"
 HELP = ("identify beta, c1..c4 (open-loop sine sweeps) and the friction table "
@@ -19,9 +21,12 @@ HELP = ("identify beta, c1..c4 (open-loop sine sweeps) and the friction table "
 
 def add_arguments(p):
     p.add_argument("traces", nargs="+", metavar="TRACE.csv",
-                   help="sine-sweep and/or constant-command traces (shared/data/FORMAT.md)")
+                   help="sine-sweep and/or constant-command traces, .csv or .csv.gz (docs/FORMAT.md)")
     p.add_argument("--rig", default=None, help="starting rig TOML (default: shipped nominal)")
-    p.add_argument("--out", required=True, metavar="RIG.toml", help="identified rig to write")
+    p.add_argument("--out", default="out", metavar="DIR",
+                   help="output directory (default: out/): identified.toml and, with "
+                        "constant-command traces, identified.friction.csv; a path ending in "
+                        ".toml names the rig file itself")
     p.add_argument("--filter-length", type=int, default=None,
                    help="Hann FIR taps applied to both sides of the regression (default 21)")
     p.add_argument("--dp-min", type=float, default=None,
@@ -34,16 +39,26 @@ def friction_path(out):
     return out.with_name(out.stem + ".friction.csv")
 
 
+def rig_path(out):
+    """The identified rig file of an ``--out`` value (a directory, or NAME.toml)."""
+    out = Path(out)
+    return out if out.suffix == ".toml" else out / "identified.toml"
+
+
 def run(args):
     from hydroservo.errors import BenchError
     from hydroservo.rig import load_rig
 
     from bench import identification as ident
-    from bench.traces import read_trace
+    from bench.outputs import OutputSet, check_file
+    from bench.progress import note
+    from bench.traces import atomic_write, read_trace
 
+    out = check_file(rig_path(args.out))
     rig = load_rig(args.rig)
     sweeps, constants = [], []
     for path in args.traces:
+        note(f"identify: reading {path}", level=1)
         tr = read_trace(path, supply_pressure=rig["ps"])
         sig = ident.signals(tr, rig, name=str(path))
         (constants if ident.constant_command(sig) is not None else sweeps).append(sig)
@@ -72,19 +87,20 @@ def run(args):
         notes.append("no constant-command trace: friction kept from the starting rig, no friction table written")
     new = rig.with_values(**changes)
 
-    out = Path(args.out)
     header = [f"# Rig identified by 'python -m bench identify' from {rig.source}",
               f"# traces: {', '.join(str(p) for p in args.traces)}"]
     if res is not None:
         header.append(f"# beta side 1 {res.beta_side1:.6g} Pa, side 2 {res.beta_side2:.6g} Pa, "
                       f"joint {res.beta:.6g} Pa (Hann {res.filter_length} taps, dp_min {res.dp_min:g} Pa)")
-    atomic_write(out, "\n".join(header) + "\n\n" + new.to_toml())
-    fpath = None
-    if table is not None:
-        fpath = friction_path(out)
-        atomic_write(fpath, table.to_csv([
-            f"friction table g_hat(v) for the controller's G_TABLE (v m/s, g N), from {len(constants)} "
-            f"constant-command run(s); constant beyond the end points"]))
+    fname = friction_path(out).name
+    names = ([fname] if table is not None else []) + [out.name]   # the rig last: it commits
+    with OutputSet(out.parent, names, stale=[fname]) as outset:
+        atomic_write(outset.path(out.name), "\n".join(header) + "\n\n" + new.to_toml())
+        if table is not None:
+            atomic_write(outset.path(fname), table.to_csv([
+                f"friction table g_hat(v) for the controller's G_TABLE (v m/s, g N), from "
+                f"{len(constants)} constant-command run(s); constant beyond the end points"]))
+    fpath = friction_path(out) if table is not None else None
 
     print(f"starting rig: {rig.source}")
     print(f"traces: {len(sweeps)} sine sweep(s), {len(constants)} constant-command run(s)")
