@@ -1,4 +1,4 @@
-"""The FMI 2.0 co-simulation FMUs (build_fmus.py, fmu_src/*.py) through fmpy.
+"""The FMI 2.0 co-simulation FMUs (build_fmus.py / fmubuild, fmu_src/fmi2/*.py) through fmpy.
 
 The FMUs are built once per session into a temporary folder by a
 ``build_fmus.py`` subprocess (the script modules must never be imported into
@@ -31,25 +31,30 @@ from hydroservo.rig import nominal_rig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ["HydraulicPlant", "NonlinearController", "LinearController", "Trajectory"]
-if (ROOT / "fmu_src" / "HydraulicRig.py").exists():
+if (ROOT / "fmu_src" / "fmi2" / "HydraulicRig.py").exists():
     MODELS.append("HydraulicRig")
 TS = 0.002
 
-#: Variables of docs/INTERFACES.md: (inputs, outputs, parameters) per model.
+#: Variables of docs/INTERFACES.md: (inputs, outputs, parameters) per model.  The
+#: controller settings are those of the core's table (hydroservo.controller.
+#: CONTROLLER_SETTINGS) that the law family uses: a setting added there appears here.
 PLANT_PARAMS = ["stroke", "bore", "rod", "V10", "V20", "mass", "ps", "pr", "beta", "c1", "c2",
                 "c3", "c4", "u_max", "coulomb_pos", "coulomb_neg", "viscous", "dp_lam",
                 "p_floor", "n_sub", "x0", "v0", "p1_0", "p2_0"]
+LINEAR_ONLY = {"kP", "kV"}
+NONLINEAR_ONLY = {"kF", "kp", "kv", "law", "friction", "v_eps", "dp_min", "sampling"}
+SETTINGS = [s.name for s in ctl.CONTROLLER_SETTINGS]
 CONTRACT = {
     "HydraulicPlant": (["u"], ["x", "v", "p1", "p2", "F"], PLANT_PARAMS),
     "NonlinearController": (
         ["x", "p1", "p2", "x_ref", "v_ref", "a_ref", "j_ref", "F_ref", "F_ref_dot"],
         ["u", "v_est", "a_est", "F", "F_d"],
         ["stroke", "bore", "rod", "V10", "V20", "mass", "ps", "pr", "beta", "c1", "c2", "c3",
-         "c4", "u_max", "kF", "kp", "kv", "law", "friction", "coulomb_pos", "coulomb_neg",
-         "v_eps", "obs_f", "dp_min"] + [f"g_v_{i}" for i in range(8)]
-        + [f"g_f_{i}" for i in range(8)]),
+         "c4", "u_max", "coulomb_pos", "coulomb_neg"]
+        + [n for n in SETTINGS if n not in LINEAR_ONLY]
+        + [f"g_v_{i}" for i in range(8)] + [f"g_f_{i}" for i in range(8)]),
     "LinearController": (["x", "x_ref", "v_ref", "u_ref"], ["u", "v_est"],
-                         ["kP", "kV", "u_max", "obs_f"]),
+                         ["u_max"] + [n for n in SETTINGS if n not in NONLINEAR_ONLY]),
     "Trajectory": ([], list(tr.OUTPUTS),
                    ["kind", "x0", "amp", "freq", "f0", "famp", "ffreq", "n_moves"]
                    + [f"move_{k}_{i}" for i in range(16) for k in ("t", "d", "T")]
@@ -57,12 +62,13 @@ CONTRACT = {
 }
 RIG_EFFECTS = ["spool_fn", "spool_zeta", "spool_rate", "line_f", "line_zeta", "line_frac",
                "breakaway_pos", "breakaway_neg", "v_stribeck", "leak_C", "u_overlap",
-               "air_frac", "air_kappa", "p_atm", "supply_droop"]
+               "air_frac", "air_kappa", "p_atm", "supply_droop", "v_smooth"]
 RIG_SENSORS = ["noise_x", "noise_p", "adc_bits", "position_range", "pressure_range", "delay",
                "seed"]
 CONTRACT["HydraulicRig"] = (["u"], ["x", "v", "p1", "p2", "F", "x_true", "p1_true", "p2_true"],
                             PLANT_PARAMS + RIG_EFFECTS + RIG_SENSORS)
-INTEGERS = {"n_sub", "law", "friction", "kind", "n_moves", "adc_bits", "delay", "seed"}
+INTEGERS = {"n_sub", "kind", "n_moves", "adc_bits", "delay", "seed"} | {
+    s.name for s in ctl.CONTROLLER_SETTINGS if s.integer}
 
 
 @pytest.fixture(scope="session")
@@ -659,7 +665,7 @@ def test_loop_speed(open_fmu, capsys):
 @pytest.mark.parametrize("model", MODELS)
 def test_many_instantiations_keep_the_script_module_alive(fmus, model):
     """pythonfmu 0.7.0 steals a reference to the script module's globals at
-    every fmi2Instantiate (fmu_support.hold_globals); 25 instances in a row."""
+    every fmi2Instantiate (hydroservo_fmi2.hold_globals); 25 instances in a row."""
     from fmpy import extract
     from fmpy.fmi2 import FMU2Slave
     md = read_model_description(str(fmus[model]))
@@ -682,7 +688,7 @@ def test_many_instantiations_keep_the_script_module_alive(fmus, model):
 
 
 # --- the rig emulator -----------------------------------------------------------------------------
-needs_rig = pytest.mark.skipif("HydraulicRig" not in MODELS, reason="no fmu_src/HydraulicRig.py")
+needs_rig = pytest.mark.skipif("HydraulicRig" not in MODELS, reason="no fmu_src/fmi2/HydraulicRig.py")
 
 
 @needs_rig

@@ -11,7 +11,7 @@ the same numbers bit for bit.
 from pythonfmu3 import Fmi3SlaveBase
 from pythonfmu3.cosimulation import CoSimulation
 
-from hydroservo import fmu_support as fs
+import hydroservo_fmu as fs
 from hydroservo_fmi3 import (F_DESCRIPTION, OUTPUTS, Fmi3Causality, Fmi3Initial, Fmi3Variability,
                              Float64, PlantBase3)
 
@@ -76,7 +76,7 @@ class HydraulicPlant3(PlantBase3, Fmi3SlaveBase, CoSimulation):
 
     def save_internal(self):
         y, mode = self._plant.state
-        return {"y": y.tolist(), "mode": mode, "h": self._h}
+        return {"y": fs.tolist(y), "mode": mode, "h": self._h}
 
     def restore_internal(self, d):
         self._plant.state = (d["y"], d["mode"])

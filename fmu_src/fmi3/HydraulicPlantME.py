@@ -35,7 +35,7 @@ import math
 
 from pythonfmu3 import Fmi3SlaveBase, ModelExchange
 
-from hydroservo import fmu_support as fs
+import hydroservo_fmu as fs
 from hydroservo_fmi3 import (F_DESCRIPTION, OUTPUTS, Fmi3Causality, Fmi3Initial, Fmi3Variability,
                              Float64, Int32, PlantBase3, saturate)
 
@@ -68,7 +68,7 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
         self.description = ("Hydraulic servo plant (valve, chambers, piston with friction), "
                             "Sohl & Bobrow 1999; FMI 3.0 Model Exchange: states x, v, p1, p2, "
                             "friction mode and end stops by event indicators")
-        import numpy as np
+        from hydroservo.jit import np
         from hydroservo.plant import Plant
         self.declare_common()
         P = fs.plant_vector_from({}, "nominal rig")
@@ -182,13 +182,13 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
         if not self._ready or self._failed:
             return [0.0] * 4
         try:
-            return self._derivatives().tolist()
+            return fs.tolist(self._derivatives())
         except Exception as exc:
             self.fail(f"derivatives at t = {self.time!r} s: {exc}")
             return [0.0] * 4
 
     def get_continuous_states(self):
-        return self._y.tolist()
+        return fs.tolist(self._y)
 
     def set_continuous_states(self, values):
         y = self._y
@@ -261,7 +261,7 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
 
     # --- FMU state -----------------------------------------------------------------------
     def save_internal(self):
-        return {"y": self._y.tolist(), "mode": self._mode, "x_stuck": self._x_stuck}
+        return {"y": fs.tolist(self._y), "mode": self._mode, "x_stuck": self._x_stuck}
 
     def restore_internal(self, d):
         self._y[:] = d["y"]

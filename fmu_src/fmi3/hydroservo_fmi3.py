@@ -9,7 +9,7 @@ event indicators.  This module holds what both have in common:
 
 - variables by value reference in one list with getter/setter closures
   (units and descriptions from the core's tables, via
-  :mod:`hydroservo.fmu_support`); the parameters are the FMI 2.0 plant's,
+  :mod:`hydroservo_fmu`); the parameters are the FMI 2.0 plant's,
   with the same names (so :func:`bench.fmi.master.plant_parameters` applies);
 - errors: no exception ever leaves these classes (pythonfmu3 turns one into
   a fatal error): bad parameters and inputs are logged with status error
@@ -28,7 +28,7 @@ from pythonfmu3.default_experiment import DefaultExperiment
 from pythonfmu3.variables import Float64, Int32
 
 from hydroservo import __version__
-from hydroservo import fmu_support as fs
+import hydroservo_fmu as fs
 from hydroservo.errors import BenchError
 from hydroservo.parameters import PLANT_INDEX
 
@@ -124,8 +124,8 @@ class PlantBase3(Fmi3SlaveBase):
         pe1, pe2 = equilibrium_pressures(P)
         for key in fs.PLANT_RIG_KEYS:
             self.parameter(key, nom[key])
-        for key in ("dp_lam", "p_floor"):
-            self.parameter(key, P[PLANT_INDEX[key]])
+        for key in fs.NUMERIC_KEYS:
+            self.parameter(key, float(P[PLANT_INDEX[key]]))
         if n_sub:
             self.parameter("n_sub", 0, integer=True,
                            description="RK4 sub-steps per communication step (0 = automatic, "
@@ -140,7 +140,7 @@ class PlantBase3(Fmi3SlaveBase):
     def plant_vector(self):
         """P from the parameter values (areas from bore/rod, effects off)."""
         return fs.plant_vector_from({k: self._pv[k] for k in fs.PLANT_RIG_KEYS}, self._source,
-                                    dp_lam=self._pv["dp_lam"], p_floor=self._pv["p_floor"])
+                                    **{k: self._pv[k] for k in fs.NUMERIC_KEYS})
 
     # --- errors -----------------------------------------------------------------
     def fail(self, msg):

@@ -11,10 +11,9 @@ samples); the steps quantise (0: exact) after the additive ``noise`` of the
 sample (columns x, p1, p2).  With steps 0, delay 0 and zero noise the
 controller sees the plant's outputs exactly.
 """
-import numpy as np
 
 from .controller import N_CSTATE, S_FD, S_VHAT, control
-from .jit import kernel, parallel_kernel, prange
+from .jit import kernel, np, parallel_kernel, prange
 from .plant import P1, P2, V, X, advance, fluid_force, sensor_pressures
 from .trajectory import evaluate
 

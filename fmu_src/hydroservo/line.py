@@ -17,10 +17,9 @@ R = 2*zeta*omega*L gives the mode its damping ratio.
 """
 import math
 
-import numpy as np
-
 from .chamber import bulk_modulus
-from .jit import kernel
+from .errors import ParameterError
+from .jit import HAVE_NUMPY, kernel, np
 from .parameters import (A1, A2, BETA, LINE_F, LINE_FRAC, LINE_L1, LINE_L2,
                          LINE_R1, LINE_R2, LINE_SEGMENTS, LINE_ZETA, STROKE,
                          V10, V20)
@@ -32,6 +31,9 @@ def ladder_modes(v_line, v_chamber, beta, inertance, n=LINE_SEGMENTS):
     The valve end is a flow source (closed end); the chamber is the last
     capacitance.  Linear analysis of the equations in the module docstring.
     """
+    if not HAVE_NUMPY:
+        raise ParameterError("line dynamics (line_f > 0) need numpy (the line modes are "
+                             "eigenvalues), which this Python does not have; set line_f = 0")
     cap = np.full(n + 1, v_line / n / beta)
     cap[n] = v_chamber / beta
     # incidence: segment j flows from node j to node j+1

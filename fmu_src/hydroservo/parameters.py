@@ -13,7 +13,7 @@ model, eqs. (1)-(7) and (17).
 """
 from collections import namedtuple
 
-import numpy as np
+from .jit import np
 
 Parameter = namedtuple("Parameter", "name unit description lo hi")
 
@@ -121,6 +121,35 @@ EFFECTS_OFF = {
     "air_frac": 0.0, "air_kappa": 1.4, "p_atm": 1.01325e5, "supply_droop": 0.0,
     "v_smooth": 0.0,
 }
+
+
+#: Slots derived from others (not parameters of their own: line_f, line_zeta, line_frac
+#: give the line inertances and resistances, :func:`hydroservo.line.derive_line_parameters`).
+DERIVED = frozenset({"line_L1", "line_R1", "line_L2", "line_R2"})
+
+#: Units and descriptions of the rig keys that are not plant slots: the rig gives the
+#: areas A1, A2 by the bore and rod diameters.
+RIG_KEY_INFO = {
+    "bore": ("m", "piston (bore) diameter; A1 = pi*bore^2/4"),
+    "rod": ("m", "rod diameter (rod on side 2); A2 = pi*(bore^2 - rod^2)/4"),
+}
+
+#: Rig keys that define the nominal plant (the TOML names, in the table's order):
+#: the nominal-model slots, with the areas A1, A2 replaced by bore and rod.
+PLANT_RIG_KEYS = tuple(k for p in PLANT_PARAMETERS[:DP_LAM]
+                       for k in {"A1": ("bore", "rod"), "A2": ()}.get(p.name, (p.name,)))
+#: Numerics slots of the plant (laminar region, cavitation floor).
+NUMERIC_KEYS = tuple(p.name for p in PLANT_PARAMETERS[DP_LAM:SPOOL_FN])
+#: Unmodelled-effect slots that are parameters (the rig emulator's).
+EFFECT_KEYS = tuple(p.name for p in PLANT_PARAMETERS[SPOOL_FN:] if p.name not in DERIVED)
+
+
+def parameter_info(name):
+    """(unit, description) of a plant slot or rig key, from the tables above."""
+    if name in PLANT_INDEX:
+        p = PLANT_PARAMETERS[PLANT_INDEX[name]]
+        return p.unit, p.description
+    return RIG_KEY_INFO[name]
 
 
 def plant_vector(values):

@@ -27,12 +27,11 @@ fades a falling pressure smoothly towards the floor).
 """
 import math
 
-import numpy as np
 
 from .chamber import pressure_rate, volumes
 from .errors import ParameterError
 from .friction import mode_at_rest, slip_force, stick_band
-from .jit import kernel, parallel_kernel, prange
+from .jit import kernel, np, parallel_kernel, prange
 from .line import derive_line_parameters, line_rates
 from .parameters import (A1, A2, BETA, C1, C2, C3, C4, DP_LAM, LEAK_C, LINE_F, LINE_FRAC,
                          LINE_SEGMENTS, MASS, PLANT_PARAMETERS, PR, PS, P_FLOOR, SPOOL_FN,
@@ -74,7 +73,7 @@ def rhs(y, mode, u, P, dy):
         dy[XS], dy[VS] = spool_rates(u, y[XS], y[VS], P)
     else:
         opening = u
-        if y.shape[0] > 4:
+        if len(y) > 4:
             dy[XS] = 0.0
             dy[VS] = 0.0
     opening = overlap(min(max(opening, -1.0), 1.0), P[U_OVERLAP])
@@ -105,7 +104,7 @@ def _floor_pressures(y, P):
         y[P1] = pf
     if y[P2] < pf:
         y[P2] = pf
-    if y.shape[0] > LINE1:
+    if len(y) > LINE1:
         for j in range(LINE_SEGMENTS):
             if y[LINE1 + j] < pf:
                 y[LINE1 + j] = pf
@@ -116,7 +115,7 @@ def _floor_pressures(y, P):
 @kernel
 def rk4(y, mode, u, P, h, w, out):
     """One classic RK4 step of size h from y into ``out``; w[0] holds f(y)."""
-    n = y.shape[0]
+    n = len(y)
     k1 = w[0]
     k2 = w[1]
     k3 = w[2]
@@ -165,7 +164,7 @@ def hermite_root(w0, w1, d0, d1):
 @kernel
 def substep(y, mode, u, P, h, w, ynew):
     """Advance y in place by one sub-step h, locating friction events. Returns mode."""
-    n = y.shape[0]
+    n = len(y)
     kend = w[5]
     t_left = h
     for _ in range(8):
@@ -351,9 +350,9 @@ class Plant:
         for name, val in (("v0", v0), ("p1_0", p1_0), ("p2_0", p2_0)):
             if val is None or not math.isfinite(val):
                 raise ParameterError(f"{name} = {val!r} is not a finite number")
-        self.y[:] = 0.0
+        self.y[:] = [0.0] * len(self.y)
         self.y[X], self.y[V], self.y[P1], self.y[P2] = x0, v0, p1_0, p2_0
-        if self.y.shape[0] > LINE1:
+        if len(self.y) > LINE1:
             self.y[LINE1:LINE1 + LINE_SEGMENTS] = p1_0
             self.y[LINE2:LINE2 + LINE_SEGMENTS] = p2_0
         if v0 > 0:

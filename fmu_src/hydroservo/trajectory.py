@@ -22,9 +22,8 @@ moves are stored from slot ``MOVES`` on as triples (t_i, d_i, T_i).
 """
 import math
 
-import numpy as np
 
-from .jit import kernel
+from .jit import kernel, np
 
 SINE, STEPS, FORCE_SINE = 0, 1, 2
 (KIND, X0, AMP, FREQ, F0, FAMP, FFREQ, N_MOVES, U_OFF, U_AMP, U_F0, U_F1, U_T,

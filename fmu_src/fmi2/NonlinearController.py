@@ -10,29 +10,29 @@ model parameters (rig keys), separate from the plant's.
 """
 import math
 
-import numpy as np
-
+import hydroservo_fmi2 as f2
+import hydroservo_fmu as fs
 from hydroservo import controller as ctl
-from hydroservo import fmu_support as fs
 from hydroservo.controller import C_TS, S_AHAT, S_F, S_FD, S_VHAT, control
+from hydroservo.jit import zeros
 
-fs.hold_globals(globals())  # pythonfmu 0.7.0 findClass refcount bug (see fmu_support)
+f2.hold_globals(globals())  # pythonfmu 0.7.0 findClass refcount bug (see hydroservo_fmi2)
 
-#: Rig keys of the controller's model copy.
-MODEL_KEYS = ("stroke", "bore", "rod", "V10", "V20", "mass", "ps", "pr", "beta",
-              "c1", "c2", "c3", "c4", "u_max")
+#: The controller's Coulomb friction estimate (rig keys, nominal values).
 FRICTION_KEYS = ("coulomb_pos", "coulomb_neg")
-SETTINGS = (("kF", "1/s", "force-loop gain kF of eq. (10)"),
-            ("kp", "N/m", "position gain kp of the desired force, eq. (16)"),
-            ("kv", "N.s/m", "velocity gain kv of the desired force, eq. (16)"))
+#: Rig keys of the controller's model copy: the plant's rig keys
+#: (hydroservo.parameters.PLANT_RIG_KEYS) but friction, which the controller
+#: models by its own estimate (FRICTION_KEYS and the table).
+MODEL_KEYS = tuple(k for k in fs.PLANT_RIG_KEYS if k not in FRICTION_KEYS + ("viscous",))
+#: Settings of hydroservo.controller.DEFAULTS that the nonlinear law uses.
+SETTINGS = fs.controller_settings(ctl, "nonlinear")
 
 
-class NonlinearController(fs.SlaveBase):
+class NonlinearController(f2.SlaveBase):
     description = "Nonlinear force/position controller of Sohl & Bobrow 1999, eqs. (10), (16)"
 
     def declare(self):
         nom = fs.nominal_values()
-        d = ctl.DEFAULTS
         inp = self.input
         self.vr_in = [
             inp("x", 0.5 * nom["stroke"], "m", "measured piston position"),
@@ -55,18 +55,11 @@ class NonlinearController(fs.SlaveBase):
         for key in MODEL_KEYS:
             unit, desc = fs.parameter_info(key)
             self.parameter(key, nom[key], unit, f"controller's model copy: {desc}")
-        for name, unit, desc in SETTINGS:
-            self.parameter(name, d[name], unit, desc)
-        self.parameter("law", d["law"], integer=True,
-                       description="control law: 0 position tracking (16)+(10), 1 force tracking (10)")
-        self.parameter("friction", d["friction"], integer=True,
-                       description="friction estimate g_hat: 0 none, 1 Coulomb, 2 table g_v_i -> g_f_i")
+        for st in SETTINGS:
+            self.parameter(st.name, st.default, st.unit, st.description, integer=st.integer)
         for key in FRICTION_KEYS:
             unit, desc = fs.parameter_info(key)
             self.parameter(key, nom[key], unit, f"controller's Coulomb friction estimate: {desc}")
-        self.parameter("v_eps", d["v_eps"], "m/s", "half-width of the linear zone of the Coulomb estimate")
-        self.parameter("obs_f", d["obs_f"], "Hz", "bandwidth of the velocity observer (both poles)")
-        self.parameter("dp_min", d["dp_min"], "Pa", "smallest pressure drop in the valve gain z of eq. (7)")
         for i, v in enumerate(ctl.DEFAULT_TABLE_V):
             self.parameter(f"g_v_{i}", v, "m/s", f"friction table: velocity of breakpoint {i} (increasing)")
         for i, f in enumerate(ctl.DEFAULT_TABLE_F):
@@ -76,22 +69,21 @@ class NonlinearController(fs.SlaveBase):
     def apply_parameters(self):
         src = self._source
         rig = fs.rig_from_values(self.values(MODEL_KEYS + FRICTION_KEYS), src)
-        s = self.values(("kF", "kp", "kv", "v_eps", "obs_f", "dp_min"))
-        fs.check_finite(src, **s)
+        s = self.values([st.name for st in SETTINGS])
+        fs.check_settings(src, SETTINGS, s)
         fs.check_positive(src, v_eps=s["v_eps"], obs_f=s["obs_f"], dp_min=s["dp_min"])
-        law, friction = self.value("law"), self.value("friction")
+        law, friction = s["law"], s["friction"]
         fs.check_choice(src, "law", law, (ctl.POSITION, ctl.FORCE))
         fs.check_choice(src, "friction", friction, (ctl.G_NONE, ctl.G_COULOMB, ctl.G_TABLE))
         table_v = [self.value(f"g_v_{i}") for i in range(ctl.N_TABLE)]
         table_f = [self.value(f"g_f_{i}") for i in range(ctl.N_TABLE)]
         fs.check_finite(src, **{f"g_v_{i}": v for i, v in enumerate(table_v)},
                         **{f"g_f_{i}": f for i, f in enumerate(table_f)})
-        self._Pc = ctl.controller_vector(rig, law=law, friction=friction, table_v=table_v,
-                                         table_f=table_f, **s)
+        self._Pc = ctl.controller_vector(rig, table_v=table_v, table_f=table_f, **s)
         self._h = fs.DEFAULT_STEP
         self._Pc[C_TS] = self._h
         self._cs = ctl.new_state()
-        self._ref = np.zeros(7)
+        self._ref = zeros(7)
 
     def step(self, t, h):
         Pc = self._Pc
@@ -113,7 +105,7 @@ class NonlinearController(fs.SlaveBase):
         if not math.isfinite(u):
             raise fs.ParameterError(
                 f"command u = {u!r} from inputs x = {v[ix]!r}, p1 = {v[ip1]!r}, p2 = {v[ip2]!r}, "
-                f"refs = {ref.tolist()!r} (an input is not a finite number)")
+                f"refs = {fs.tolist(ref)!r} (an input is not a finite number)")
         v[self.vr_u] = u
         v[self.vr_vest] = cs[S_VHAT]
         v[self.vr_aest] = cs[S_AHAT]
@@ -121,7 +113,7 @@ class NonlinearController(fs.SlaveBase):
         v[self.vr_Fd] = cs[S_FD]
 
     def save_internal(self):
-        return {"cs": self._cs.tolist(), "h": self._h}
+        return {"cs": fs.tolist(self._cs), "h": self._h}
 
     def restore_internal(self, d):
         self._cs[:] = d["cs"]

@@ -24,23 +24,32 @@ HydraulicPlant bit for bit.  Sub-steps: ``n_sub`` 0 (default) is automatic,
 """
 from collections import deque
 
-import numpy as np
-
-from hydroservo import fmu_support as fs
+import hydroservo_fmi2 as f2
+import hydroservo_fmu as fs
 from hydroservo.closed_loop import quantise
-from hydroservo.parameters import EFFECTS_OFF
+from hydroservo.jit import zeros
+from hydroservo.parameters import EFFECT_KEYS, EFFECTS_OFF
 from hydroservo.plant import fluid_force
 
-fs.hold_globals(globals())  # pythonfmu 0.7.0 findClass refcount bug (see fmu_support)
-
-#: Effect slots that are parameters (the derived line_L*, line_R* are not).
-EFFECT_KEYS = ("spool_fn", "spool_zeta", "spool_rate", "line_f", "line_zeta", "line_frac",
-               "breakaway_pos", "breakaway_neg", "v_stribeck", "leak_C", "u_overlap",
-               "air_frac", "air_kappa", "p_atm", "supply_droop")
+f2.hold_globals(globals())  # pythonfmu 0.7.0 findClass refcount bug (see hydroservo_fmi2)
 SENSOR_REALS = ("noise_x", "noise_p", "position_range", "pressure_range")
 
 
-class HydraulicRig(fs.PlantSlave):
+def _rng(seed, noisy, source):
+    """numpy's PCG64 generator of the sensor noise (None without noise).  The
+    noise needs numpy (its PCG64 and ziggurat normals define the numbers);
+    everything else of this FMU runs without it."""
+    try:
+        import numpy as np
+    except ImportError:
+        if noisy:
+            raise fs.ParameterError(f"{source}: sensor noise (noise_x, noise_p > 0) needs numpy, "
+                                    "which this Python does not have; set them to 0") from None
+        return None
+    return np.random.default_rng(seed)
+
+
+class HydraulicRig(f2.PlantSlave):
     description = ("Rig emulator: the hydraulic servo plant with switchable unmodelled effects "
                    "and sensors (noise, quantisation, delay)")
 
@@ -103,9 +112,9 @@ class HydraulicRig(fs.PlantSlave):
         self._qp = s["pressure_range"] / 2 ** bits if bits else 0.0
         self._nx, self._np = s["noise_x"], s["noise_p"]
         self._noisy = self._nx > 0.0 or self._np > 0.0
-        self._rng = np.random.default_rng(seed)
-        self._z = np.zeros(3)
-        self._ym = np.zeros(4)   # measured (x, v, p1, p2) for fluid_force
+        self._rng = _rng(seed, self._noisy, src)
+        self._z = zeros(3)
+        self._ym = zeros(4)   # measured (x, v, p1, p2) for fluid_force
         self._hist = deque(maxlen=delay + 1)
         super().apply_parameters()   # builds the plant and publishes sample 0
 
@@ -141,20 +150,21 @@ class HydraulicRig(fs.PlantSlave):
     def save_internal(self):
         d = super().save_internal()
         d["hist"] = [list(map(float, s)) for s in self._hist]
-        d["rng"] = self._rng.bit_generator.state
+        d["rng"] = self._rng.bit_generator.state if self._rng is not None else None
         return d
 
     def restore_internal(self, d):
         self._plant.state = (d["y"], d["mode"])
         self._set_h(d["h"])
-        self._rng.bit_generator.state = d["rng"]
+        if self._rng is not None:
+            self._rng.bit_generator.state = d["rng"]
         self._hist.clear()
         self._hist.extend(tuple(s) for s in d["hist"])
         ym = self._ym
         ym[0], ym[1], ym[2], ym[3] = self._hist[0]
         vx, vv, vp1, vp2, vF = self.vr_out
         v = self._v
-        v[vx], v[vv], v[vp1], v[vp2] = ym.tolist()
+        v[vx], v[vv], v[vp1], v[vp2] = fs.tolist(ym)
         v[vF] = fluid_force(ym, self._plant.P)
         x, _, p1, p2, _ = self._plant.outputs()
         v[self.vr_true[0]], v[self.vr_true[1]], v[self.vr_true[2]] = x, p1, p2

@@ -5,12 +5,12 @@ A thin wrapper of :func:`hydroservo.trajectory.evaluate`.  The outputs are
 the references at the current time: at exitInitializationMode they are
 evaluated at the start time, after ``doStep(t, h)`` at t + h.
 """
-import numpy as np
-
-from hydroservo import fmu_support as fs
+import hydroservo_fmi2 as f2
+import hydroservo_fmu as fs
 from hydroservo import trajectory as tr
+from hydroservo.jit import zeros
 
-fs.hold_globals(globals())  # pythonfmu 0.7.0 findClass refcount bug (see fmu_support)
+f2.hold_globals(globals())  # pythonfmu 0.7.0 findClass refcount bug (see hydroservo_fmi2)
 
 KINDS = (tr.SINE, tr.STEPS, tr.FORCE_SINE)
 OUTPUT_INFO = {
@@ -24,14 +24,13 @@ OUTPUT_INFO = {
 }
 
 
-class Trajectory(fs.SlaveBase):
+class Trajectory(f2.SlaveBase):
     description = "Reference trajectories (sine, smooth moves, force sine, command chirp)"
 
     def declare(self):
         nom = fs.nominal_values()
         x0 = 0.5 * nom["stroke"]
-        self._Pt = np.zeros(tr.N_TRAJ)
-        self._out = np.zeros(tr.N_OUT)
+        self._out = zeros(tr.N_OUT)
         defaults = dict(kind=tr.SINE, x0=x0, amp=0.1, freq=1.0, f0=0.0, famp=1000.0, ffreq=1.0,
                         n_moves=0, u_off=0.0, u_amp=0.0, u_f0=0.0, u_f1=0.0, u_T=0.0)
         self._Pt = tr.sine(x0, defaults["amp"], defaults["freq"])
@@ -85,7 +84,7 @@ class Trajectory(fs.SlaveBase):
     def _publish(self):
         out = self._out
         tr.evaluate(self._t, self._Pt, out)
-        self._v[0:tr.N_OUT] = out.tolist()
+        self._v[0:tr.N_OUT] = fs.tolist(out)
 
     def step(self, t, h):
         # on the sample grid t_start + k*h exactly (t + h accumulates rounding)

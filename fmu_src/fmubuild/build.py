@@ -1,0 +1,169 @@
+"""Building the FMUs, in this process (see :func:`fmubuild.build` for the
+child-process entry point the rest of the bench uses).
+
+Per FMU:
+
+1. pythonfmu (FMI 2) or pythonfmu3 (FMI 3) builds it from a staging folder
+   holding the script, its FMI glue (``hydroservo_fmi2`` / ``hydroservo_fmi3``),
+   the FMI-neutral ``hydroservo_fmu`` and a clean copy of the ``hydroservo``
+   core, all of which go into ``resources/`` (the FMU is self-contained);
+2. the model description is rewritten (:mod:`fmubuild.modeldesc`);
+3. the status shim is installed in front of pythonfmu's library for linux64
+   (and win64 when mingw-w64 is installed), :mod:`fmubuild.shim`;
+4. ``documentation/index.html`` and ``resources/BUILD_DIGEST.txt`` are added;
+5. ``fmpy.validation.validate_fmu``: any problem is reported.
+"""
+import io
+import shutil
+import subprocess
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+from . import docs, modeldesc, shim
+from .digest import source_digest
+from .paths import COMMON, FMI2, FMI3, PACKAGE, ROOT, generation, script_of
+
+__all__ = ["build_here", "glibc_floor"]
+
+FMI2_PLATFORMS = {"linux64": ("pythonfmu-export.so", False), "win64": ("pythonfmu-export.dll", True)}
+FMI3_PLATFORMS = {"x86_64-linux": ("pythonfmu3-export.so", False),
+                  "x86_64-windows": ("pythonfmu3-export.dll", True)}
+
+
+def glibc_floor(data: bytes) -> str:
+    """The newest GLIBC_/GLIBCXX_ symbol versions a Linux library needs (objdump -T)."""
+    objdump = shutil.which("objdump")
+    if objdump is None:
+        return "unknown (objdump not installed)"
+    with tempfile.NamedTemporaryFile(suffix=".so") as f:
+        f.write(data)
+        f.flush()
+        out = subprocess.run([objdump, "-T", f.name], stdout=subprocess.PIPE, text=True).stdout
+    best = {}
+    for tok in out.split():
+        tok = tok.strip("()")
+        for lib in ("GLIBCXX_", "GLIBC_"):
+            if tok.startswith(lib) and tok[len(lib):][:1].isdigit():
+                ver = tuple(int(x) for x in tok[len(lib):].split(".") if x.isdigit())
+                if ver > best.get(lib, ()):
+                    best[lib] = ver
+    return ", ".join(f"{k.rstrip('_')} {'.'.join(map(str, v))}" for k, v in sorted(best.items()))
+
+
+def _stage(model, tmp):
+    stage = Path(tmp) / model
+    stage.mkdir()
+    pkg = stage / "hydroservo"
+    shutil.copytree(PACKAGE, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    gen = generation(model)
+    glue = (FMI3 / "hydroservo_fmi3.py") if gen == 3 else (FMI2 / "hydroservo_fmi2.py")
+    files = [pkg]
+    for f in (glue, COMMON):
+        shutil.copy2(f, stage / f.name)
+        files.append(stage / f.name)
+    script = stage / f"{model}.py"
+    shutil.copy2(script_of(model), script)
+    return stage, script, files
+
+
+def _postprocess(fmu, model, gen, shims, floors_out):
+    """Rewrite the model description, install the shims, add the documentation."""
+    platforms = FMI3_PLATFORMS if gen == 3 else FMI2_PLATFORMS
+    buf = io.BytesIO()
+    notes = []
+    with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zout:
+        names = zin.namelist()
+        md = zin.read("modelDescription.xml")
+        md, notes = modeldesc.rewrite_fmi3(md, model) if gen == 3 else modeldesc.rewrite_fmi2(md)
+        linux = next(p for p, (_, win) in platforms.items() if not win)
+        if f"binaries/{linux}/{model}.so" not in names:
+            raise RuntimeError(f"{fmu}: no binaries/{linux}/{model}.so (pythonfmu layout changed?)")
+        for name in names:
+            data = zin.read(name)
+            if name == "modelDescription.xml":
+                data = md
+            else:
+                for plat, (real, win) in platforms.items():
+                    if name == f"binaries/{plat}/{model}{'.dll' if win else '.so'}" and plat in shims:
+                        zout.writestr(f"binaries/{plat}/{real}", data)
+                        if not win:
+                            floors_out.append(glibc_floor(data))
+                        data = shims[plat].read_bytes()
+            zout.writestr(name, data)
+        floor = floors_out[-1] if floors_out else "unknown"
+        zout.writestr("documentation/index.html",
+                      docs.index_html(model, md, gen == 3, f"{floor} (pythonfmu's binary, unchanged)"))
+        zout.writestr("resources/BUILD_DIGEST.txt", source_digest(model))
+    fmu.write_bytes(buf.getvalue())
+    return notes
+
+
+def _compile_shims(gen, tmp, quiet):
+    out = {}
+    include = None
+    if gen == 3:
+        import pythonfmu3
+        include = Path(pythonfmu3.__file__).parent / "pythonfmu-export" / "src" / "fmi"
+    platforms = FMI3_PLATFORMS if gen == 3 else FMI2_PLATFORMS
+    for plat, (real, win) in platforms.items():
+        if win and shim.mingw() is None:
+            if not quiet:
+                print(f"note: {shim.MINGW} not found: the {plat} binary stays pythonfmu's own "
+                      f"(no status shim); Debian: apt-get install gcc-mingw-w64-x86-64")
+            continue
+        ext = ".dll" if win else ".so"
+        out[plat] = shim.compile_shim(gen, Path(tmp) / f"shim{gen}_{plat}{ext}", real, include, win)
+    return out
+
+
+def build_here(models, out, quiet=False):
+    """Build, post-process and validate the FMUs in this process; {model: problems}.
+
+    Parameters
+    ----------
+    models : list of str
+        Model names (FMI 2 and FMI 3 alike).
+    out : path
+        The output folder.
+    quiet : bool
+        No progress lines.
+    """
+    from fmpy.validation import validate_fmu
+
+    import hydroservo  # noqa: F401  the installed core, before any staged copy
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    with tempfile.TemporaryDirectory(prefix="fmubuild_") as tmp:
+        shims = {}
+        for model in models:
+            t0 = time.perf_counter()
+            gen = generation(model)
+            if gen not in shims:
+                shims[gen] = _compile_shims(gen, tmp, quiet)
+            if gen == 3:
+                from pythonfmu3 import FmuBuilder
+                options = modeldesc.FMI3_OPTIONS[model]
+            else:
+                from pythonfmu import FmuBuilder
+                options = modeldesc.FMI2_OPTIONS
+            stage, script, files = _stage(model, tmp)
+            built = Path(FmuBuilder.build_FMU(script, dest=stage, project_files=files, **options))
+            floors = []
+            notes = _postprocess(built, model, gen, shims[gen], floors)
+            dest = out / f"{model}.fmu"
+            tmp_dest = dest.with_suffix(".fmu.part")
+            shutil.copyfile(built, tmp_dest)
+            tmp_dest.replace(dest)   # atomic: readers never see half an FMU
+            problems = validate_fmu(str(dest))
+            results[model] = problems
+            if not quiet:
+                status = "ok" if not problems else f"{len(problems)} PROBLEM(S)"
+                rel = dest.relative_to(ROOT) if dest.is_relative_to(ROOT) else dest
+                print(f"{rel}: {status} ({time.perf_counter() - t0:.2f} s)"
+                      + (f"; fixed: {', '.join(notes)}" if notes else ""))
+                for p in problems:
+                    print(f"    {p}")
+    return results
