@@ -27,12 +27,29 @@ from hydroservo.plant import check_plant_parameters, substeps
 
 @dataclass(frozen=True)
 class EffectParameter:
+    """One parameter of an effect.
+
+    ``lo``/``hi`` is the *soft* range: what real servovalves and rigs show
+    (the blind test draws from it; ``record`` warns outside it).  ``hard_lo``/
+    ``hard_hi`` are the limits the core accepts (outside: an error); the
+    diagnosis' candidates search exactly this range, so every fitted value is
+    one that ``record --effects`` and the exported rig accept.
+    """
+
     name: str
     unit: str
     default: float
     lo: float
     hi: float
     description: str
+    hard_lo: float = None
+    hard_hi: float = None
+
+    def __post_init__(self):
+        if self.hard_lo is None:
+            object.__setattr__(self, "hard_lo", self.lo)
+        if self.hard_hi is None:
+            object.__setattr__(self, "hard_hi", self.hi)
 
 
 @dataclass(frozen=True)
@@ -40,6 +57,8 @@ class Effect:
     name: str
     description: str
     parameters: tuple
+    #: True for effects outside the diagnosis' candidate classes (blind-test only)
+    outside: bool = False
 
     def defaults(self):
         return {p.name: p.default for p in self.parameters}
@@ -55,38 +74,50 @@ def _p(*args):
     return EffectParameter(*args)
 
 
-#: The catalogue of unmodelled effects (names as in the diagnosis).
+#: The catalogue of unmodelled effects (names as in the diagnosis).  Soft
+#: ranges widened to what real servovalves show (issue 16): spool bandwidth
+#: down to 30 Hz, overlap to 6 %, sensor delay to 4 samples, air to 3.5 %.
 EFFECTS = {e.name: e for e in (
     Effect("valve_dynamics", "servovalve spool dynamics, 2nd order from command to opening", (
-        _p("fn", "Hz", 100.0, 50.0, 200.0, "spool natural frequency"),
-        _p("zeta", "1", 0.7, 0.5, 0.9, "spool damping ratio"),
-        _p("rate", "1/s", 0.0, 0.0, 1e4, "spool rate limit |d opening/dt| (0: none)"))),
+        _p("fn", "Hz", 100.0, 30.0, 200.0, "spool natural frequency", 15.0, 600.0),
+        _p("zeta", "1", 0.7, 0.5, 0.9, "spool damping ratio", 0.2, 2.0),
+        _p("rate", "1/s", 0.0, 0.0, 1e4, "spool rate limit |d opening/dt| (0: none)", 0.0, 1e5))),
     Effect("line_dynamics", "lumped lines valve-cylinder with a standing-wave mode", (
-        _p("f", "Hz", 195.0, 150.0, 240.0, "first line mode at mid-stroke (about c/(4L))"),
-        _p("zeta", "1", 0.02, 0.005, 0.05, "damping ratio of the line mode"),
-        _p("frac", "1", 0.8, 0.5, 0.9, "share of V10/V20 that lies in the lines"))),
+        _p("f", "Hz", 195.0, 150.0, 240.0, "first line mode at mid-stroke (about c/(4L))", 100.0, 245.0),
+        _p("zeta", "1", 0.02, 0.005, 0.05, "damping ratio of the line mode", 0.003, 0.3),
+        _p("frac", "1", 0.8, 0.5, 0.9, "share of V10/V20 that lies in the lines", 0.05, 0.95))),
     Effect("stiction", "Stribeck friction above the Coulomb level, asymmetric (Fig. 6)", (
-        _p("ratio_pos", "1", 2.2, 1.5, 2.5, "breakaway / Coulomb friction moving in +x"),
-        _p("ratio_neg", "1", 1.5, 1.2, 2.5, "breakaway / Coulomb friction moving in -x"),
-        _p("v_s", "m/s", 0.01, 0.003, 0.03, "Stribeck velocity"))),
+        _p("ratio_pos", "1", 2.2, 1.5, 2.5, "breakaway / Coulomb friction moving in +x", 1.0, 4.0),
+        _p("ratio_neg", "1", 1.5, 1.2, 2.5, "breakaway / Coulomb friction moving in -x", 1.0, 4.0),
+        _p("v_s", "m/s", 0.01, 0.003, 0.03, "Stribeck velocity", 0.001, 0.08))),
     Effect("leakage", "internal leakage across the piston, q = C (p1 - p2)", (
-        _p("C", "m3/(s.Pa)", 1e-12, 1e-13, 5e-12, "leakage coefficient"),)),
+        _p("C", "m3/(s.Pa)", 1e-12, 1e-13, 5e-12, "leakage coefficient", 1e-15, 3e-11),)),
     Effect("valve_deadband", "overlapped valve: no flow for |u| below the overlap", (
-        _p("u_o", "1", 0.02, 0.005, 0.05, "overlap as a fraction of full command"),)),
+        _p("u_o", "1", 0.02, 0.005, 0.06, "overlap as a fraction of full command", 0.0, 0.12),)),
     Effect("entrained_air", "air in the oil: bulk modulus falling at low pressure", (
-        _p("alpha", "1", 0.01, 0.005, 0.03, "air volume fraction at atmospheric pressure"),
-        _p("kappa", "1", 1.4, 1.0, 1.4, "polytropic exponent"))),
+        _p("alpha", "1", 0.01, 0.005, 0.035, "air volume fraction at atmospheric pressure", 1e-4, 0.08),
+        _p("kappa", "1", 1.4, 1.0, 1.4, "polytropic exponent", 0.5, 3.0))),
     Effect("supply_droop", "supply pressure falling with flow (pump, accumulator)", (
-        _p("droop", "1", 0.05, 0.01, 0.10, "fractional supply drop at rated flow"),)),
+        _p("droop", "1", 0.05, 0.01, 0.10, "fractional supply drop at rated flow", 0.0, 0.4),)),
     Effect("sensor_delay", "measurements arriving whole samples late", (
-        _p("samples", "1", 2.0, 1.0, 3.0, "delay in samples"),)),
+        _p("samples", "1", 2.0, 1.0, 4.0, "delay in samples", 0.0, 6.0),)),
     Effect("parameter_error", "rig parameters off the nominal datasheet", (
-        _p("c_scale", "1", 0.85, 0.65, 1.35, "factor on all valve coefficients c1..c4"),
-        _p("c_skew", "1", 1.0, 0.8, 1.2, "extra factor on c2 and c4 (asymmetric valve)"),
-        _p("beta_scale", "1", 0.8, 0.65, 1.35, "factor on the bulk modulus"),
-        _p("mass_scale", "1", 1.0, 0.8, 1.2, "factor on the moving mass"),
-        _p("coulomb_scale", "1", 1.0, 0.7, 1.5, "factor on the Coulomb friction"))),
+        _p("c_scale", "1", 0.85, 0.65, 1.35, "factor on all valve coefficients c1..c4", 0.3, 2.0),
+        _p("c_skew", "1", 1.0, 0.8, 1.2, "extra factor on c2 and c4 (asymmetric valve)", 0.5, 2.0),
+        _p("beta_scale", "1", 0.8, 0.65, 1.35, "factor on the bulk modulus", 0.3, 2.0),
+        _p("mass_scale", "1", 1.0, 0.8, 1.2, "factor on the moving mass", 0.5, 2.0),
+        _p("coulomb_scale", "1", 1.0, 0.7, 1.5, "factor on the Coulomb friction", 0.0, 4.0))),
+    # --- effects OUTSIDE the diagnosis' classes: for its blind test of "unexplained" only ---
+    Effect("viscous_friction", "viscous friction in seals and guides, F = b v (not a candidate)", (
+        _p("b", "N.s/m", 4000.0, 2000.0, 8000.0, "viscous friction coefficient", 0.0, 1e5),), outside=True),
+    Effect("return_pressure", "back pressure in the return line (filter, cooler) (not a candidate)", (
+        _p("pr", "Pa", 5e5, 3e5, 8e5, "return-line gauge pressure", 0.0, 2e6),), outside=True),
+    Effect("pressure_offset", "zero offset of the rod-end pressure transducer (not a candidate)", (
+        _p("p2", "Pa", 2e5, 1e5, 3e5, "offset added to the p2 reading", -2e6, 2e6),), outside=True),
 )}
+
+#: effects outside the diagnosis' candidate classes
+OUTSIDE_EFFECTS = tuple(n for n, e in EFFECTS.items() if e.outside)
 
 
 @dataclass(frozen=True)
@@ -166,16 +197,39 @@ def parse_effects(text):
     return effects
 
 
-def check_effect(name, params):
-    """Raise ParameterError if an effect parameter is outside its documented range."""
+def check_effect(name, params, warn=True):
+    """Check effect parameters: an error outside the hard limits, a warning outside the soft range.
+
+    Raises ParameterError naming the effect, parameter, value and limits when a
+    value is outside what the core accepts; emits a ``UserWarning`` (once per
+    value) when it is outside the range real rigs show but still accepted.
+    Returns the list of warning texts.
+    """
     eff = EFFECTS[name]
+    notes = []
     for key, val in params.items():
         spec = eff.spec(key)
-        if not (math.isfinite(val) and spec.lo <= val <= spec.hi):
-            raise ParameterError(f"effect {name}: {key} = {val!r} {spec.unit} outside its "
-                                 f"documented range [{spec.lo:g}, {spec.hi:g}]")
+        if not (math.isfinite(val) and spec.hard_lo <= val <= spec.hard_hi):
+            raise ParameterError(f"effect {name}: {key} = {float(val):g} {spec.unit} outside its "
+                                 f"limits [{spec.hard_lo:g}, {spec.hard_hi:g}]")
         if name == "sensor_delay" and val != round(val):
-            raise ParameterError(f"effect {name}: {key} = {val!r} must be a whole number of samples")
+            raise ParameterError(f"effect {name}: {key} = {float(val):g} must be a whole number of samples")
+        if not spec.lo <= val <= spec.hi:
+            notes.append(f"effect {name}: {key} = {float(val):g} {spec.unit} is outside the usual range "
+                         f"[{spec.lo:g}, {spec.hi:g}] (accepted)")
+    if warn:
+        import warnings
+        for n in notes:
+            warnings.warn(n, stacklevel=3)
+    return notes
+
+
+def sensor_offsets(effects):
+    """Constant offsets (x, p1, p2) that the effects add to the sensor readings."""
+    off = np.zeros(3)
+    if "pressure_offset" in effects:
+        off[2] += effects["pressure_offset"]["p2"]
+    return off
 
 
 def apply_effects(P, effects):
@@ -201,6 +255,12 @@ def apply_effects(P, effects):
             P[prm.DROOP] = e["droop"]
         elif name == "sensor_delay":
             delay = int(round(e["samples"]))
+        elif name == "viscous_friction":
+            P[prm.VISCOUS] += e["b"]
+        elif name == "return_pressure":
+            P[prm.PR] = e["pr"]
+        elif name == "pressure_offset":
+            pass  # in the sensors (sensor_offsets)
         elif name == "parameter_error":
             for i in (prm.C1, prm.C2, prm.C3, prm.C4):
                 P[i] *= e["c_scale"]
@@ -269,7 +329,7 @@ class RigEmulator:
         n = scenario.n_samples(Ts) if duration is None else int(round(duration / Ts)) + 1
         Pc = scenario.controller_vector(self.rig, controller, friction, **(model or {}))
         y0 = self.initial_state(scenario.initial_state(self.P))
-        noise = self.sensors.noise(n, self.rng)
+        noise = self.sensors.noise(n, self.rng) + sensor_offsets(self.effects)[None, :]
         return closed_loop.simulate(self.P, Pc, scenario.trajectory_vector(), y0, 0, n, Ts,
                                     self.n_sub, self.sensors.vector(), noise)
 

@@ -572,11 +572,13 @@ def test_parse_effects_example():
     ("leakage,bogus", ["bogus", "unknown effect"]),
     ("fn=80", ["fn", "unknown effect"]),
     ("valve_dynamics=fnn=80", ["valve_dynamics", "fnn", "fn, zeta, rate"]),
-    ("leakage=C=1", ["leakage", "C", "outside", "5e-12"]),
-    ("valve_dynamics=fn=80,zeta=0.1", ["valve_dynamics", "zeta", "0.1", "[0.5, 0.9]"]),
+    ("leakage=C=1", ["leakage", "C", "outside", "3e-11"]),
+    ("valve_dynamics=fn=80,zeta=0.1", ["valve_dynamics", "zeta", "0.1", "[0.2, 2]"]),
+    ("valve_dynamics=fn=5", ["valve_dynamics", "fn", "5", "[15, 600]"]),
     ("line_dynamics=f=nan", ["line_dynamics", "f", "nan"]),
     ("line_dynamics=f=inf", ["line_dynamics", "f", "inf"]),
-    ("sensor_delay=samples=4", ["sensor_delay", "samples", "4"]),
+    ("sensor_delay=samples=7", ["sensor_delay", "samples", "7", "[0, 6]"]),
+    ("sensor_delay=samples=2.5", ["sensor_delay", "samples", "2.5", "whole number"]),
     ("supply_droop=droop=abc", ["supply_droop", "droop", "abc", "not a number"]),
     ("leakage,leakage", ["leakage", "twice"]),
 ])
@@ -589,16 +591,69 @@ def test_parse_effects_errors(text, fragments):
 
 
 def test_documented_ranges_are_enforced_at_both_ends():
+    """Inside the soft range: silent; between soft and hard: accepted with a warning; beyond: an error."""
+    import warnings
     for eff in EFFECTS.values():
         assert eff.parameters
         for spec in eff.parameters:
-            assert spec.lo <= spec.default <= spec.hi, (eff.name, spec.name)
+            assert spec.hard_lo <= spec.lo <= spec.default <= spec.hi <= spec.hard_hi, (eff.name, spec.name)
             for ok in (spec.lo, spec.hi):
-                check_effect(eff.name, {spec.name: ok})
-                parse_effects(f"{eff.name}={spec.name}={ok!r}")
-            span = spec.hi - spec.lo
-            for bad in (spec.lo - 0.01 * span - 1e-300, spec.hi + 0.01 * span):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("error")
+                    assert check_effect(eff.name, {spec.name: ok}) == []
+                    parse_effects(f"{eff.name}={spec.name}={ok!r}")
+            span = spec.hard_hi - spec.hard_lo
+            for soft_out, hard in ((spec.lo - 0.5 * (spec.lo - spec.hard_lo), spec.hard_lo),
+                                   (spec.hi + 0.5 * (spec.hard_hi - spec.hi), spec.hard_hi)):
+                if hard == (spec.lo if hard == spec.hard_lo else spec.hi) or (
+                        eff.name == "sensor_delay" and soft_out != round(soft_out)):
+                    continue
+                with pytest.warns(UserWarning, match="usual range"):
+                    parse_effects(f"{eff.name}={spec.name}={soft_out!r}")
+            for bad in (spec.hard_lo - 0.01 * span - 1e-300, spec.hard_hi + 0.01 * span):
                 with pytest.raises(ParameterError, match=spec.name):
                     parse_effects(f"{eff.name}={spec.name}={bad!r}")
     with pytest.raises(ParameterError, match="bogus"):
         apply_effects(np.zeros(prm.N_PLANT), {"bogus": {}})
+
+
+def test_widened_ranges_of_issue_16():
+    """Spool bandwidth down to 30 Hz, overlap to 6 %, delay to 4 samples, air to 3.5 %: no warning."""
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        parse_effects("valve_dynamics=fn=30,valve_deadband=u_o=0.06,sensor_delay=samples=4,"
+                      "entrained_air=alpha=0.035")
+    # a fitted fn = 38 Hz (refused before by a range starting at 50 Hz) is accepted silently
+    assert parse_effects("valve_dynamics=fn=38")["valve_dynamics"]["fn"] == 38.0
+
+
+def test_diagnosis_candidates_search_what_record_accepts():
+    """Every candidate's search bounds lie inside the emulator's hard limits of the same parameter."""
+    from bench.diagnosis.candidates import EFFECT_CANDIDATES
+    for cand in EFFECT_CANDIDATES:
+        cls = cand.effect_class
+        for f in cand.free:
+            if f.name == "v_smooth":
+                continue            # a shape parameter of the smooth-friction variant, not of the emulator
+            spec = EFFECTS[cls].spec(f.name)
+            assert spec.hard_lo <= f.lo < f.hi <= spec.hard_hi, (cand.name, f.name)
+    assert set(EFFECT_CANDIDATES[-1].delays) <= set(range(0, int(EFFECTS["sensor_delay"].spec("samples").hard_hi) + 1))
+
+
+@pytest.mark.parametrize("name", ["viscous_friction", "return_pressure", "pressure_offset"])
+def test_outside_effects_change_the_rig_and_are_not_candidates(rig, name):
+    """The effects outside the diagnosis' classes: real on the emulated rig, absent from the candidates."""
+    from bench.diagnosis.candidates import ALL_EFFECTS
+    from bench.emulator import OUTSIDE_EFFECTS
+    assert name in OUTSIDE_EFFECTS and name not in ALL_EFFECTS
+    sc = get_scenario("check")
+    base = RigEmulator(rig, {}, Sensors.ideal()).run(sc, duration=1.0)
+    on = RigEmulator(rig, effect(name), Sensors.ideal()).run(sc, duration=1.0)
+    if name == "pressure_offset":
+        # the p2 transducer reads high by the offset from the first sample on
+        assert on[0, col("p2")] - base[0, col("p2")] == pytest.approx(2e5, rel=1e-9)
+    else:
+        P = RigEmulator(rig, effect(name), Sensors.ideal()).P
+        assert (P[prm.VISCOUS] == 4000.0) if name == "viscous_friction" else (P[prm.PR] == 5e5)
+        assert np.abs(on[:, col("p1")] - base[:, col("p1")]).max() > 1e4

@@ -5,7 +5,8 @@ All on held-out windows, from the scaled residuals of :mod:`replay`
 add up to the overall gap.
 """
 import numpy as np
-from scipy.signal import savgol_filter
+
+from .smooth import savgol
 
 from .windows import BURN_IN
 
@@ -56,7 +57,7 @@ def regime_masks(win, stroke, u_max):
     p1 = win.meas[:, sl, 1]
     p2 = win.meas[:, sl, 2]
     Ts = win.Ts
-    v = savgol_filter(win.meas[:, :, 0], 15, 2, deriv=1, delta=Ts, axis=1)[:, sl]
+    v = savgol(win.meas[:, :, 0], 15, 2, deriv=1, delta=Ts, axis=1)[:, sl]
     u = win.commands(0)[:, sl]
     du = np.abs(np.diff(win.commands(0), axis=1, prepend=win.u_prev[:, None]))[:, sl]
     sgn = np.sign(np.where(np.abs(v) > 2e-3, v, 0.0))

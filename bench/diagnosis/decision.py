@@ -1,4 +1,4 @@
-"""Which effect: the decision rule and its calibrated thresholds.
+"""Which effect: the decision rule and its thresholds.
 
 Every candidate has been fitted on the training data and judged on the
 held-out data.  Let g_nom be the held-out gap of the nominal model as given,
@@ -9,29 +9,37 @@ top of its own recalibration), all as excess over the noise floor.
   the recalibrated model by at least ``EFFECT_GAIN`` (relative) and by at
   least ``MIN_GAIN_FLOOR`` noise floors (absolute: near the floor a relative
   gain means nothing).
-- Otherwise ``stiction`` when the recalibration had to move a Coulomb level
-  by more than ``FRICTION_DEVIATION``: the rig's friction is not the nominal
-  Coulomb friction, yet no Stribeck form fits it (the Coulomb level absorbs
-  Stribeck friction, diagnosis.md); named with parameter_error as ambiguous.
 - Otherwise ``parameter_error`` when the recalibration moved a valve
-  coefficient or the bulk modulus by more than ``PARAM_DEVIATION`` and
-  removed at least ``PARAM_GAIN`` of the nominal model's held-out gap.
+  coefficient, the bulk modulus or the supply pressure by more than
+  ``PARAM_DEVIATION`` and removed at least ``PARAM_GAIN`` of the nominal
+  model's held-out gap.
 - Otherwise ``none`` when what is left is small (excess gap of the
   recalibrated model below ``NONE_EXCESS`` of the floor), else
   ``unexplained``: no candidate explains the gap.
+
+Then (:func:`second_effect`, :func:`explained`): a second effect is added
+when it improves the dominant model's held-out excess gap by
+``SECOND_GAIN`` and ``MIN_GAIN_FLOOR`` floors; and a named effect (or pair)
+that leaves more than ``UNEXPLAINED_SHARE`` of the recalibrated model's
+excess gap, and more than ``NONE_EXCESS`` floors, is not the explanation:
+the verdict is ``unexplained``, with the candidate reported as a partial one.
 
 The thresholds were set on simulated no-effect rigs of the blind test
 (``python -m bench blindtest``): tolerances of 1-3 % on every parameter,
 sensor noise and quantisation, so that false attributions stay <= 5 %.
 Candidates within ``AMBIGUITY`` of the best improvement are reported as
 ambiguous with it, with the reason the data cannot separate them.
+
+The confidence returned here is a raw score in [0, 1]; the one reported is
+mapped through the calibration table of :mod:`calibration`.
 """
 import numpy as np
 
 EFFECT_GAIN = 0.15
 MIN_GAIN_FLOOR = 0.3
-FRICTION_DEVIATION = 0.25
 PARAM_DEVIATION = 0.06
+SECOND_GAIN = 0.25
+UNEXPLAINED_SHARE = 0.5
 PARAM_GAIN = 0.3
 NONE_EXCESS = 1.5
 AMBIGUITY = 0.8
@@ -65,13 +73,11 @@ def reason(a, b, u_hf_share=None):
     return text
 
 
-def decide(g_nom, g_rec, effect_gaps, recal_deviation, g_floor, u_hf_share=None,
-           friction_deviation=0.0):
-    """The verdict: (effect, confidence, ambiguous_with, reasons).
+def decide(g_nom, g_rec, effect_gaps, recal_deviation, g_floor, u_hf_share=None):
+    """The verdict: (effect, raw confidence, ambiguous_with, reasons, gains, param_gain).
 
     ``effect_gaps``: {effect: held-out excess gap}; gaps are excess over the floor.
-    ``recal_deviation``: largest |log(value/nominal)| of c1..c4, beta and ps;
-    ``friction_deviation``: that of the Coulomb levels.
+    ``recal_deviation``: largest |log(value/nominal)| of c1..c4, beta and ps.
     """
     gains = {e: 1.0 - g / g_rec if g_rec > 0 else 0.0 for e, g in effect_gaps.items()}
     ranked = sorted(gains, key=lambda e: -gains[e])
@@ -88,15 +94,6 @@ def decide(g_nom, g_rec, effect_gaps, recal_deviation, g_floor, u_hf_share=None,
         ambiguous = [e for e in ranked[1:] if gains[e] >= max(EFFECT_GAIN, AMBIGUITY * gains[best])]
         notes.append(f"{best} removes {100 * gains[best]:.0f} % of the recalibrated model's "
                      f"held-out excess gap (threshold {100 * EFFECT_GAIN:.0f} %)")
-    elif friction_deviation >= FRICTION_DEVIATION and param_gain >= PARAM_GAIN:
-        effect = "stiction"
-        confidence = 0.5 * min(1.0, friction_deviation / (2 * FRICTION_DEVIATION)) + 0.25
-        ambiguous = ["parameter_error"]
-        gains.setdefault("parameter_error", param_gain)
-        notes.append(f"the recalibration moves a Coulomb level by {100 * (np.exp(friction_deviation) - 1):.0f} % "
-                     f"(threshold {100 * FRICTION_DEVIATION:.0f} %) and removes {100 * param_gain:.0f} % of "
-                     f"the nominal model's held-out excess gap: the friction is not the nominal Coulomb "
-                     f"friction, though no Stribeck candidate adds {100 * EFFECT_GAIN:.0f} %")
     elif recal_deviation >= PARAM_DEVIATION and param_gain >= PARAM_GAIN:
         effect = "parameter_error"
         confidence = min(1.0, 0.5 * recal_deviation / PARAM_DEVIATION) * 0.5 + 0.5 * min(1.0, param_gain)
@@ -122,3 +119,23 @@ def decide(g_nom, g_rec, effect_gaps, recal_deviation, g_floor, u_hf_share=None,
     amb = [{"effect": e, "reason": reason(effect, e, u_hf_share),
             "improvement": float(gains[e])} for e in ambiguous]
     return effect, float(np.clip(confidence, 0.0, 1.0)), amb, notes, gains, param_gain
+
+
+def second_effect(g_first, second_gaps, g_floor):
+    """The second effect to add, or None: (name, gain) of the best one over the threshold.
+
+    ``g_first``: held-out excess gap of the dominant model; ``second_gaps``:
+    {effect: held-out excess gap of dominant + effect}.
+    """
+    if not second_gaps or g_first <= 0:
+        return None, 0.0
+    best = min(second_gaps, key=second_gaps.get)
+    gain = 1.0 - second_gaps[best] / g_first
+    if gain >= SECOND_GAIN and g_first - second_gaps[best] >= MIN_GAIN_FLOOR * g_floor:
+        return best, float(gain)
+    return None, float(gain)
+
+
+def explained(g_rec, g_final, g_floor):
+    """True when the named model leaves little enough of the recalibrated model's gap."""
+    return g_final <= max(UNEXPLAINED_SHARE * g_rec, NONE_EXCESS * g_floor)

@@ -1,5 +1,16 @@
-"""The diagnosis pipeline: traces in, verdict and evidence out (see package docstring)."""
+"""The diagnosis pipeline: traces in, verdict and evidence out (see package docstring).
+
+Work per diagnosis (replayed parameter sets over the training windows): the
+recalibration by Levenberg-Marquardt (about 5 Jacobians of 11 columns), then
+every effect candidate screened on top of it by variable projection (its own
+parameters only, the recalibration re-solved linearly), the chosen model
+refined jointly (2-3 Jacobians), and, when a gap is left, every other
+candidate screened on top of the chosen one (forward selection).  The
+windows are capped (:data:`windows.MAX_TRAIN_WINDOWS`), so the cost does not
+grow with the trace length beyond reading it.
+"""
 import math
+import os
 import time
 
 import numpy as np
@@ -8,11 +19,29 @@ from hydroservo import parameters as prm
 from hydroservo.errors import TraceError
 from hydroservo.rig import load_rig
 
-from . import analysis, candidates as C, decision, fitting, floor, replay
-from .windows import WINDOW, make_windows
+from . import analysis, calibration, candidates as C, decision, fitting, floor, replay
+from .windows import MAX_HELD_WINDOWS, MAX_TRAIN_WINDOWS, WINDOW, make_windows
+
+__all__ = ["diagnose", "check_excitation", "check_values", "set_jobs", "MIN_DURATION"]
 
 #: traces shorter than this (s) cannot be split or windowed sensibly
 MIN_DURATION = 2.0
+#: a gap left after the dominant effect above this many floors triggers the forward selection
+SECOND_SEARCH_EXCESS = 1.0
+#: candidates refined jointly before the verdict (the best by training cost)
+REFINE_TOP = 2
+#: a candidate is tried as a second effect only if alone it improved the training cost by this share
+SECOND_ELIGIBLE = 0.02
+
+
+def set_jobs(jobs):
+    """Use ``jobs`` threads for the parallel replays (None: all cores)."""
+    try:
+        import numba
+        n = numba.config.NUMBA_NUM_THREADS
+        numba.set_num_threads(max(1, min(int(jobs or os.cpu_count() or 1), n)))
+    except ImportError:  # pragma: no cover
+        pass
 
 
 class Split:
@@ -20,18 +49,42 @@ class Split:
 
     def __init__(self, traces):
         if len(traces) >= 2:
-            self.train = make_windows(traces[:-1])
-            self.held = make_windows(traces[-1:])
+            self.train = make_windows(traces[:-1], max_windows=MAX_TRAIN_WINDOWS)
+            self.held = make_windows(traces[-1:], max_windows=MAX_HELD_WINDOWS)
             self.description = (f"fit on {', '.join(str(t.path) for t in traces[:-1])}; "
                                 f"held out: {traces[-1].path}")
             self.held_traces = traces[-1:]
         else:
             tr = traces[0]
             cut = 0.6 * tr.time[-1]
-            self.train = make_windows(traces, stop=cut)
-            self.held = make_windows(traces, start=cut)
+            self.train = make_windows(traces, stop=cut, max_windows=MAX_TRAIN_WINDOWS)
+            self.held = make_windows(traces, start=cut, max_windows=MAX_HELD_WINDOWS)
             self.description = f"one trace: fit on t < {cut:.2f} s, held out t >= {cut:.2f} s"
             self.held_traces = traces
+        self.subsampled = any(
+            len(t) > (MAX_TRAIN_WINDOWS + MAX_HELD_WINDOWS) * WINDOW for t in traces)
+
+
+def check_values(traces, rig):
+    """Raise TraceError naming file, row and column for a sample no sensor of the rig can give.
+
+    Bounds: position within [-5 %, 105 %] of the sensor range and the stroke;
+    pressures between -1.1 bar gauge (below vacuum) and 1.5 x the transducer
+    range; commands within [-1.5, 1.5] x u_max.
+    """
+    x_lo, x_hi = -0.05 * rig["position_range"], max(1.05 * rig["stroke"], 1.05 * rig["position_range"])
+    p_lo, p_hi = -1.1e5, 1.5 * rig["pressure_range"]
+    u_lim = 1.5 * rig["u_max"]
+    for tr in traces:
+        for col, arr, lo, hi, unit in (("x", tr.x, x_lo, x_hi, "m"), ("p1", tr.p1, p_lo, p_hi, "Pa"),
+                                       ("p2", tr.p2, p_lo, p_hi, "Pa"), ("u", tr.u, -u_lim, u_lim, "1")):
+            bad = np.nonzero((arr < lo) | (arr > hi))[0]
+            if bad.size:
+                k = int(bad[0])
+                raise TraceError(f"{tr.path}: data row {k + 1} (time {tr.time[k]:.6g} s), column '{col}': "
+                                 f"{float(arr[k]):.6g} {unit} is outside what the rig's sensors give "
+                                 f"[{lo:.4g}, {hi:.4g}] {unit}"
+                                 + (f" ({bad.size} such rows)" if bad.size > 1 else ""))
 
 
 def check_excitation(traces, rig):
@@ -44,6 +97,8 @@ def check_excitation(traces, rig):
         if abs(tr.rate - rig["rate"]) > 1e-6 * rig["rate"]:
             raise TraceError(f"{tr.path}: column 'time': sampled at {tr.rate:g} Hz but the rig "
                              f"{rig.source} samples at {rig['rate']:g} Hz")
+    check_values(traces, rig)
+    for tr in traces:
         if np.std(tr.u) < 1e-3 * rig["u_max"]:
             raise TraceError(f"{tr.path}: column 'u': the valve command is constant "
                              f"(std {np.std(tr.u):.2g}): no excitation to diagnose from")
@@ -52,72 +107,194 @@ def check_excitation(traces, rig):
                              f"pressures do not change: no excitation to diagnose from")
 
 
-def _fmt(values):
-    return {k: float(v) for k, v in values.items()}
+def _shrink(b, a):
+    return float(1.0 - a / b) if b > 0 else 0.0
 
 
-def diagnose(traces, rig=None, progress=None):
+def _parameter_table(fit, nominal_free, P0):
+    """The chosen model's parameters: value, nominal, change, 95 % interval, plausible range, flag."""
+    ci = fit.intervals() or {}
+    out = {}
+    findings = []
+    for i, (f, v) in enumerate(zip(fit.free, fit.values)):
+        name = f.name if f.name not in out else f"{f.name}_2"
+        recal = i < C.N_RECAL
+        nom = nominal_free[i].start if recal else None
+        entry = {"value": float(v), "unit": f.unit, "role": "recalibrated" if recal else "effect"}
+        if recal:
+            entry["nominal"] = float(nom)
+            entry["change"] = float(v / nom - 1.0) if nom else None
+        lo_ci, hi_ci = ci.get(name, (None, None))
+        entry["ci95"] = [lo_ci, hi_ci] if lo_ci is not None else None
+        flags = []
+        if f.plausible is not None:
+            entry["plausible"] = [float(f.plausible[0]), float(f.plausible[1])]
+            if not f.plausible[0] <= v <= f.plausible[1]:
+                flags.append("outside its plausible range")
+        span = f.hi - f.lo
+        if v <= f.lo + 1e-6 * span or v >= f.hi - 1e-6 * span:
+            flags.append("at its search bound")
+        if recal and lo_ci is not None and v > 0:
+            half = 0.5 * (hi_ci - lo_ci) / abs(v)
+            entry["ci_half_width"] = float(half)
+            if half > 0.05:
+                flags.append("poorly determined by these data (95 % interval wider than +-5 %)")
+        entry["flags"] = flags
+        out[name] = entry
+        if flags and recal:
+            ch = f"{100 * entry['change']:+.1f} %" if entry.get("change") is not None else ""
+            findings.append(f"{name} = {v:.4g} {f.unit} ({ch} from nominal): " + "; ".join(flags))
+    return out, findings
+
+
+def diagnose(traces, rig=None, progress=None, jobs=None, second=True):
     """Diagnose the gap between the nominal rig and recorded traces; returns a dict.
 
-    ``traces``: bench.traces.Trace objects from one rig; ``rig``: the nominal
-    rig (hydroservo.rig.Rig or a path; default the shipped nominal).
+    Parameters
+    ----------
+    traces : list of bench.traces.Trace
+        Recorded traces of one rig; fitted on all but the last, judged on the last.
+    rig : hydroservo.rig.Rig or path, optional
+        The nominal rig (default the shipped nominal).
+    progress : callable, optional
+        Called with progress messages.
+    jobs : int, optional
+        Threads for the parallel replays (default all cores).
+    second : bool
+        Run the forward selection of a second effect.
+
+    Returns
+    -------
+    dict
+        The verdict and its evidence (see README, "The diagnosis").
     """
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     say = progress or (lambda msg: None)
+    set_jobs(jobs)
     rig = rig if hasattr(rig, "plant_vector") else load_rig(rig)
     P0 = rig.plant_vector()
     check_excitation(traces, rig)
     split = Split(traces)
     recal = C.recalibration(P0)
-    names = [f.name for f in recal]
-    nominal_values = np.array([f.start for f in recal])
-    nominal = fitting.Fit(C.NOMINAL, names, nominal_values, 0, float("nan"), 0)
+    nominal_model = C.Model()
+    z_nom = np.array([f.to_z(f.start) for f in recal])
     levels = floor.noise_levels(split.held_traces)
-
-    say(f"{split.train.K} training and {split.held.K} held-out windows of {WINDOW} samples")
+    g0 = math.sqrt(np.mean([(levels[0][0] / replay.SIGMA_X) ** 2, (levels[1][0] / replay.SIGMA_P) ** 2,
+                            (levels[2][0] / replay.SIGMA_P) ** 2])) + 1e-3
+    say(f"{split.train.K} training and {split.held.K} held-out windows of {WINDOW} samples"
+        + (" (subsampled: long traces)" if split.subsampled else ""))
     S_train = replay.state_sensitivities(split.train, P0, 0, C.NOMINAL.n_sub)
     S_held = replay.state_sensitivities(split.held, P0, 0, C.NOMINAL.n_sub)
+    train = fitting.Problem(split.train, S_train, P0, recal, g0 ** 2 / split.train.K)
+    held = fitting.Problem(split.held, S_held, P0, recal, 0.0)
+
     say("recalibrating the nominal parameters (c1..c4, beta, mass, Coulomb, ps, V10, V20)")
-    recal_fit = fitting.fit_candidate(split.train, P0, C.NOMINAL, recal, nominal_values,
-                                      joint_nfev=15, S=S_train)
-    fits = {"parameter_error": recal_fit}
-    for cand in C.EFFECT_CANDIDATES:
-        say(f"fitting {cand.name}")
-        fits[cand.name] = fitting.fit_candidate(split.train, P0, cand, recal,
-                                                recal_fit.values[:len(recal)], S=S_train)
-
-    # held-out residuals and gaps
-    r_nom, g_nom = fitting.evaluate(split.held, P0, nominal, S_held)
-    held = {name: fitting.evaluate(split.held, P0, f, S_held) for name, f in fits.items()}
-    g_floor = floor.floor_gap(split.held, recal_fit.P(P0), 0, C.NOMINAL.n_sub, levels)
+    nominal = fitting.Fit(nominal_model, recal, z_nom, float("nan"))
+    recal_fit = fitting.refine(train, nominal_model, z_nom, iterations=5)
+    P_rec = recal_fit.P(P0)
+    g_floor = floor.floor_gap(split.held, P_rec, 0, C.NOMINAL.n_sub, levels)
     ex = lambda g: floor.excess(g, g_floor)  # noqa: E731
+    r_nom, g_nom = fitting.evaluate(held, nominal)
+    r_rec, g_rec = fitting.evaluate(held, recal_fit)
 
-    idx = [names.index(n) for n in C.DEVIATION_PARAMETERS]
-    dev = float(np.max(np.abs(np.log(recal_fit.values[idx] / nominal_values[idx]))))
+    say(f"screening the effect candidates on top of the recalibration [{train.replays} sets replayed]")
+    screens, held_gap = {}, {}
+    for cand in C.EFFECT_CANDIDATES:
+        say(f"screening {cand.name}")
+        screens[cand.name] = fitting.screen(train, recal_fit, cand)
+        held_gap[cand.name] = fitting.evaluate(held, screens[cand.name])
     # per effect class, its best candidate (on the training data: held-out data only judge)
-    klass = {c.name: c.effect_class for c in C.EFFECT_CANDIDATES}
     best_of = {}
-    for n, f in fits.items():
-        if n == "parameter_error":
-            continue
-        k = klass[n]
-        if k not in best_of or f.train_gap < fits[best_of[k]].train_gap:
-            best_of[k] = n
-    effect_gaps = {k: ex(held[n][1]) for k, n in best_of.items()}
+    for cand in C.EFFECT_CANDIDATES:
+        k = cand.effect_class
+        if k not in best_of or screens[cand.name].extra["cost"] < screens[best_of[k]].extra["cost"]:
+            best_of[k] = cand.name
+    effect_gaps = {k: ex(held_gap[n][1]) for k, n in best_of.items()}
+    for k, n in best_of.items():
+        say(f"  {k:16s} training cost {screens[n].extra['cost']:.4f}  held-out excess {effect_gaps[k]:.3f}")
+    idx = [C.RECAL_NAMES.index(n) for n in C.DEVIATION_PARAMETERS]
+    dev = float(np.max(np.abs(np.log(recal_fit.values[idx] / np.array([recal[i].start for i in idx])))))
     u_all = np.concatenate([t.u for t in traces])
     spec = np.abs(np.fft.rfft(u_all - u_all.mean())) ** 2
     fq = np.fft.rfftfreq(u_all.size, 1.0 / traces[0].rate)
     u_hf = float(spec[fq > 50.0].sum() / max(spec.sum(), 1e-300))
-    ifr = [names.index("coulomb_pos"), names.index("coulomb_neg")]
-    fdev = float(np.max(np.abs(np.log(np.maximum(recal_fit.values[ifr], 1e-9)
-                                      / np.maximum(nominal_values[ifr], 1e-9)))))
-    effect, confidence, ambiguous, notes, gains, param_gain = decision.decide(
-        ex(g_nom), ex(held["parameter_error"][1]), effect_gaps, dev, g_floor, u_hf, fdev)
+    # the two classes that fit the training data best are refined jointly before the verdict
+    recal_cost = float(np.mean(recal_fit.r ** 2))
+    top = sorted(best_of, key=lambda k: screens[best_of[k]].extra["cost"])[:REFINE_TOP]
+    refined = {}
+    for k in top:
+        name = best_of[k]
+        if screens[name].extra["cost"] >= 0.98 * recal_cost:
+            continue
+        say(f"refining {name} jointly with the recalibration [{train.replays} sets replayed]")
+        sc = screens[name]
+        rf = fitting.refine(train, sc.model, sc.z, iterations=3)
+        rh = fitting.evaluate(held, rf)
+        if rh[1] <= held_gap[name][1]:
+            refined[k] = (rf, rh)
+        else:                                  # the screened point judged better: keep it
+            refined[k] = (sc, held_gap[name])
+        effect_gaps[k] = ex(refined[k][1][1])
+    effect, raw_conf, ambiguous, notes, gains, param_gain = decision.decide(
+        ex(g_nom), ex(g_rec), effect_gaps, dev, g_floor, u_hf)
 
-    chosen = best_of.get(effect, "parameter_error") if effect not in ("none", "unexplained") else "parameter_error"
-    if effect == "stiction" and ex(held[best_of["stiction"]][1]) > ex(held["parameter_error"][1]):
-        chosen = "parameter_error"  # named from the friction level: the recalibrated model is the better fit
-    r_after, g_after = held[chosen]
+    steps = []
+    chosen = recal_fit
+    r_after, g_after = r_rec, g_rec
+    partial = None
+    if effect not in ("none", "unexplained", "parameter_error"):
+        name = best_of[effect]
+        if effect in refined:
+            chosen, (r_after, g_after) = refined[effect][0], refined[effect][1]
+        else:
+            chosen = fitting.refine(train, screens[name].model, screens[name].z, iterations=3)
+            r_after, g_after = fitting.evaluate(held, chosen)
+        steps.append({"effect": effect, "candidate": name, "held_out_excess": ex(g_after),
+                      "shrink": _shrink(ex(g_nom), ex(g_after)),
+                      "gain_over_previous": float(gains[effect])})
+        if second and ex(g_after) > SECOND_SEARCH_EXCESS * g_floor:
+            say(f"forward selection: every other candidate on top of {name} [{train.replays} sets replayed]")
+            gaps2, fits2 = {}, {}
+            for cand in C.EFFECT_CANDIDATES:
+                if cand.effect_class == effect or (cand.name == "sensor_delay" and chosen.delay):
+                    continue
+                # a candidate that alone did not improve the training fit by SECOND_ELIGIBLE is skipped
+                if screens[cand.name].extra["cost"] > (1.0 - SECOND_ELIGIBLE) * recal_cost:
+                    continue
+                f2 = fitting.screen(train, chosen, cand)
+                k2 = cand.effect_class
+                if k2 in fits2 and fits2[k2].extra["cost"] <= f2.extra["cost"]:
+                    continue
+                fits2[k2] = f2
+                gaps2[k2] = ex(fitting.evaluate(held, f2)[1])
+            e2, gain2 = decision.second_effect(ex(g_after), gaps2, g_floor)
+            notes.append("forward selection: best second effect "
+                         + (f"{min(gaps2, key=gaps2.get)} improves the held-out excess gap by "
+                            f"{100 * gain2:.0f} % (threshold {100 * decision.SECOND_GAIN:.0f} %)" if gaps2 else "none"))
+            if e2 is not None:
+                f2 = fitting.refine(train, fits2[e2].model, fits2[e2].z, iterations=2)
+                r2, g2 = fitting.evaluate(held, f2)
+                if ex(g2) > gaps2[e2]:
+                    f2.z = fits2[e2].z
+                    r2, g2 = fitting.evaluate(held, f2)
+                prev = ex(g_after)
+                chosen, r_after, g_after = f2, r2, g2
+                steps.append({"effect": e2, "candidate": f2.model.candidates[-1].name if f2.model.candidates
+                              else "sensor_delay", "held_out_excess": ex(g2),
+                              "shrink": _shrink(ex(g_nom), ex(g2)), "gain_over_previous": _shrink(prev, ex(g2))})
+        if not decision.explained(ex(g_rec), ex(g_after), g_floor):
+            partial = {"effect": effect, "effects": [s["effect"] for s in steps],
+                       "leaves": float(ex(g_after) / max(ex(g_rec), 1e-300))}
+            notes.append(f"but {' + '.join(partial['effects'])} leaves {100 * partial['leaves']:.0f} % of the "
+                         f"recalibrated model's excess gap (more than {100 * decision.UNEXPLAINED_SHARE:.0f} %): "
+                         "the gap has a cause outside the candidates")
+            effect = "unexplained"
+            raw_conf = float(np.clip(partial["leaves"], 0.0, 1.0))
+            ambiguous = []
+    confidence = calibration.calibrate(effect, raw_conf)
+    say(f"verdict {effect} [{train.replays} sets replayed]")
+
     masks = analysis.regime_masks(split.held, rig["stroke"], rig["u_max"])
     Ts = split.held.Ts
 
@@ -129,57 +306,53 @@ def diagnose(traces, rig=None, progress=None):
 
     before = gap_block(r_nom, g_nom)
     after = gap_block(r_after, g_after)
-
-    def shrink(b, a):
-        return float(1.0 - a / b) if b > 0 else 0.0
-
     shrink_block = {
-        "overall": shrink(before["excess"], after["excess"]),
-        "overall_raw": shrink(before["overall"], after["overall"]),
-        "signals": {s: shrink(before["signals"][s], after["signals"][s]) for s in analysis.SIGNALS},
-        "bands": {b: shrink(math.sqrt(sum(v ** 2 for v in before["bands"][b].values())),
-                            math.sqrt(sum(v ** 2 for v in after["bands"][b].values())))
+        "overall": _shrink(before["excess"], after["excess"]),
+        "overall_raw": _shrink(before["overall"], after["overall"]),
+        "signals": {s: _shrink(before["signals"][s], after["signals"][s]) for s in analysis.SIGNALS},
+        "bands": {b: _shrink(math.sqrt(sum(v ** 2 for v in before["bands"][b].values())),
+                             math.sqrt(sum(v ** 2 for v in after["bands"][b].values())))
                   for b in before["bands"]},
-        "regimes": {k: shrink(before["regimes"][k], after["regimes"][k]) for k in before["regimes"]},
+        "regimes": {k: _shrink(before["regimes"][k], after["regimes"][k]) for k in before["regimes"]},
     }
 
+    # one ranking entry per effect class (its best candidate), plus the recalibration
     ranking = []
-    for name, f in fits.items():
-        g = held[name][1]
-        cand = next((c for c in C.EFFECT_CANDIDATES if c.name == name), None)
-        free = tuple(recal) + (tuple(cand.free) if cand else ())
-        cls = cand.effect_class if cand else "parameter_error"
-        params = f.params(free)
-        if name == "sensor_delay":
-            params["samples"] = float(f.delay)
-        gain = (param_gain if name == "parameter_error"
-                else 1.0 - ex(g) / ex(held["parameter_error"][1]) if ex(held["parameter_error"][1]) > 0 else 0.0)
-        if name == "parameter_error":
+    g_rec_ex = ex(g_rec)
+    for cls, name in list(best_of.items()) + [("parameter_error", None)]:
+        if name is None:
+            f, g = recal_fit, g_rec
+            gain = param_gain
             evidence = (f"re-identified parameters move up to {100 * (math.exp(dev) - 1):.1f} %; "
                         f"held-out excess gap {ex(g_nom):.3f} -> {ex(g):.3f}")
+            params = {}
         else:
-            evidence = (f"held-out excess gap {ex(held['parameter_error'][1]):.3f} (recalibrated) -> "
-                        f"{ex(g):.3f}: {'improves' if gain > 0 else 'worsens'} it by "
-                        f"{100 * abs(gain):.0f} %; training gap {f.train_gap:.3f}")
-        ranking.append({"effect": cls, "candidate": name, "parameters": params,
+            f, g = screens[name], held_gap[name][1]
+            gain = 1.0 - ex(g) / g_rec_ex if g_rec_ex > 0 else 0.0
+            evidence = (f"held-out excess gap {g_rec_ex:.3f} (recalibrated) -> {ex(g):.3f}: "
+                        f"{'improves' if gain > 0 else 'worsens'} it by {100 * abs(gain):.0f} %; "
+                        f"training gap {f.train_gap:.3f}")
+            params = {k: v for k, v in f.params().items() if k not in C.RECAL_NAMES}
+        ranking.append({"effect": cls, "candidate": name or "recalibration", "parameters": params,
                         "held_out_gap": g, "held_out_excess": ex(g),
-                        "shrink": shrink(ex(g_nom), ex(g)),
+                        "shrink": _shrink(ex(g_nom), ex(g)),
                         "improvement_over_recalibrated": float(gain),
                         "train_gap": f.train_gap, "evidence": evidence})
     ranking.sort(key=lambda e: e["held_out_excess"])
 
-    where = analysis.where(r_nom, Ts, masks)
-    P_rec = recal_fit.P(P0)
-    identified = {
-        "c1": P_rec[prm.C1], "c2": P_rec[prm.C2], "c3": P_rec[prm.C3], "c4": P_rec[prm.C4],
-        "beta": P_rec[prm.BETA], "mass": P_rec[prm.MASS],
-        "coulomb_pos": P_rec[prm.FC_POS], "coulomb_neg": P_rec[prm.FC_NEG],
-        "ps": P_rec[prm.PS], "V10": P_rec[prm.V10], "V20": P_rec[prm.V20],
-    }
-    nominal_params = dict(zip(names, nominal_values))
+    where_before = analysis.where(r_nom, Ts, masks)
+    where_after = analysis.where(r_after, Ts, masks)
+    params, findings = _parameter_table(chosen, recal, P0)
     result = {
         "effect": effect,
+        "effects": steps if effect not in ("unexplained", "none", "parameter_error") else [],
         "confidence": confidence,
+        "raw_confidence": raw_conf,
+        "confidence_meaning": (
+            "the share of blind-test verdicts of this kind (an effect named, parameter_error, none, "
+            "unexplained) with about this confidence that were right (isotonic calibration, "
+            "docs/blindtest/)" if calibration.calibrate(effect, 0.5) != 0.5 or calibration._TABLE
+            else "a raw score (no calibration table)"),
         "ambiguous_with": ambiguous,
         "summary": "; ".join(notes),
         "gap_before": before,
@@ -187,17 +360,26 @@ def diagnose(traces, rig=None, progress=None):
         "shrink": shrink_block,
         "noise_floor": {"gap": g_floor, "levels": {s: {"sigma": lv[0], "step": lv[1]}
                                                    for s, lv in zip(analysis.SIGNALS, levels)}},
-        "where": where,
+        "where": where_before,
+        "remaining": {"where": where_after, "excess": ex(g_after),
+                      "share_of_recalibrated": float(ex(g_after) / g_rec_ex) if g_rec_ex > 0 else 0.0,
+                      "partial": partial},
         "ranking": ranking,
-        "parameters": {k: {"identified": float(v), "nominal": float(nominal_params[k]),
-                           "change": float(v / nominal_params[k] - 1.0) if nominal_params[k] else None}
-                       for k, v in identified.items()},
+        "model": {"name": chosen.model.name, "effects": list(chosen.model.classes)
+                  + (["sensor_delay"] if chosen.delay else []), "delay_samples": int(chosen.delay)},
+        "parameters": params,
+        "findings": findings,
         "data": {"traces": [str(t.path) for t in traces], "split": split.description,
                  "train_windows": int(split.train.K), "held_out_windows": int(split.held.K),
-                 "window_s": WINDOW * Ts, "rig": rig.source},
+                 "window_s": WINDOW * Ts, "rig": rig.source, "subsampled": bool(split.subsampled),
+                 "max_windows": {"train": MAX_TRAIN_WINDOWS, "held_out": MAX_HELD_WINDOWS}},
         "units": {"gap": "RMS of residuals scaled by 1e-4 m (x) and 3e4 Pa (p1, p2)"},
+        "work": {"replayed_sets_train": train.replays, "replayed_sets_held": held.replays},
         "seconds": time.perf_counter() - t0,
+        "cpu_seconds": time.process_time() - cpu0,
     }
     result["_arrays"] = {"r_before": r_nom, "r_after": r_after, "masks": masks, "Ts": Ts,
-                         "held": split.held, "chosen": chosen}
+                         "held": split.held, "chosen": chosen.model.name, "P0": P0,
+                         "P_nominal": P0, "P_chosen": chosen.P(P0), "delay": chosen.delay,
+                         "n_sub": chosen.model.n_sub, "fit": chosen}
     return result

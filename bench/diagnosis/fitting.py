@@ -1,126 +1,298 @@
-"""Output-error least squares of a candidate over replay windows.
+"""Output-error least squares of candidate models over replay windows.
 
 Residuals are the scaled differences between measured and replayed x, p1,
-p2 (:mod:`replay`); the Jacobian is by forward differences, all perturbed
-parameter sets replayed in one parallel batch.  Effect parameters start from
-the best point of a small grid (replayed in one batch too), so a lightly
-damped mode or a slow valve is not missed by a local search.
+p2 (:mod:`replay`), with each window's start-state directions projected out;
+Jacobians are forward differences, all perturbed parameter sets replayed in
+one parallel batch.  The cost is the mean square residual plus a Gaussian
+prior on the recalibration parameters (:mod:`candidates`), weighted as if
+each window carried one independent look at the noise floor, so the prior
+settles directions the data do not determine and leaves the others to the
+data.
+
+Two fits:
+
+- :func:`refine`: Levenberg-Marquardt on all free parameters of a model
+  (the recalibration, the chosen model).  Its last Jacobian gives a
+  Gauss-Newton covariance, made robust to correlated residuals by a
+  sandwich over windows (windows as independent clusters).
+- :func:`screen`: an effect's own parameters fitted on top of a refined base
+  model, with the base parameters re-solved *linearly* at every step from
+  the base model's frozen Jacobian (variable projection).  This is the
+  recalibration and the effect fitted jointly, to first order in the
+  recalibration, at the cost of the effect's own parameters only: about a
+  fifth of the replays of a full joint fit.
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
 
-from .candidates import plant_vector
-from .replay import gap, predict, project, residuals
+from .candidates import N_RECAL, Model
+from .replay import predict, project, residuals
+
+__all__ = ["Problem", "Fit", "refine", "screen", "evaluate"]
+
+
+@dataclass
+class Problem:
+    """Windows, their start-state sensitivities, the nominal plant and the prior weight."""
+
+    win: object
+    S: object
+    P0: np.ndarray
+    recal: tuple
+    prior_weight: float      # w^2: cost of a one-sigma prior deviation (mean-square units)
+    replays: int = 0         # parameter sets replayed (a work counter)
+
+    @property
+    def N(self):
+        return self.win.K * (self.win.W - 5) * 3
+
+    def residuals(self, model, Z):
+        """Projected residual vectors (len(Z), N) of ``model`` at fit vectors Z."""
+        free = model.free(self.recal)
+        Ps = np.stack([model.plant_vector(self.P0, values(free, z)) for z in Z])
+        self.replays += len(Z)
+        pred = predict(self.win, Ps, [model.delay] * len(Z), model.n_sub)
+        return project(residuals(self.win, pred), self.S).reshape(len(Z), -1)
+
+    def prior_terms(self, free, z):
+        """(gradient scale vector W (n,), centre z0 (n,)) of the prior (W = 0: flat)."""
+        W = np.zeros(len(free))
+        z0 = np.zeros(len(free))
+        for i, f in enumerate(free):
+            z0[i] = f.to_z(f.start)
+            if f.prior is not None and i < N_RECAL:
+                W[i] = self.prior_weight / f.prior ** 2
+        return W, z0
+
+
+def values(free, z):
+    return np.array([f.from_z(zi) for f, zi in zip(free, z)])
+
+
+def z_of(free, vals):
+    return np.array([f.to_z(min(max(v, f.lo), f.hi)) for f, v in zip(free, vals)])
+
+
+def _bounds(free):
+    lo = np.array([f.z_bounds[0] for f in free])
+    hi = np.array([f.z_bounds[1] for f in free])
+    return lo, hi
+
+
+def _steps(free, z):
+    return np.array([1e-3 if f.log else 1e-3 * max(abs(zi), 1e-2) for f, zi in zip(free, z)])
 
 
 @dataclass
 class Fit:
-    """A fitted candidate."""
+    """A fitted model: its fit vector, training cost and (for refined fits) covariance."""
 
-    candidate: object
-    names: list
-    values: np.ndarray
-    delay: int
+    model: Model
+    free: tuple
+    z: np.ndarray
     train_gap: float
-    nfev: int
+    r: np.ndarray = None            # training residual vector at z
+    J: np.ndarray = None            # Jacobian (N, n) of the residuals (last one computed)
+    cov: np.ndarray = None          # covariance of z (sandwich over windows)
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def values(self):
+        return values(self.free, self.z)
 
     def P(self, P0):
-        return plant_vector(P0, self.candidate, self.values)
+        return self.model.plant_vector(P0, self.values)
 
-    def params(self, free):
-        """{name: value} of the candidate's parameters (physical units)."""
-        return {f.name: float(v) for f, v in zip(free, self.values)}
+    @property
+    def delay(self):
+        return self.model.delay
+
+    def params(self):
+        """{name: value} of every free parameter (physical units); the delay as 'samples'."""
+        out = {}
+        for f, v in zip(self.free, self.values):
+            key = f.name if f.name not in out else f"{f.name}_2"
+            out[key] = float(v)
+        if self.model.delay:
+            out["samples"] = float(self.model.delay)
+        return out
+
+    def intervals(self, level=1.96):
+        """{name: (lo, hi)} 95 % intervals from the covariance (None without one)."""
+        if self.cov is None:
+            return None
+        out = {}
+        sd = np.sqrt(np.maximum(np.diag(self.cov), 0.0))
+        for i, f in enumerate(self.free):
+            lo_z, hi_z = self.z[i] - level * sd[i], self.z[i] + level * sd[i]
+            out[f.name if f.name not in out else f"{f.name}_2"] = (float(f.from_z(lo_z)), float(f.from_z(hi_z)))
+        return out
 
 
-class Objective:
-    """Scaled residuals of a candidate as a function of its active z-parameters.
+def _cost(prob, r, z, W, z0):
+    return float(np.mean(r ** 2) + np.sum(W * (z - z0) ** 2))
 
-    ``active`` selects the free parameters being fitted; the others stay at
-    ``z_all`` (so an effect can first be fitted alone, then jointly).
+
+def _sandwich(prob, J, r, H):
+    """Covariance H^-1 B H^-1 with B the outer products of per-window scores."""
+    K = prob.win.K
+    N = r.size
+    Jk = J.reshape(K, -1, J.shape[1])
+    rk = r.reshape(K, -1)
+    g = np.einsum("kni,kn->ki", Jk, rk) / N          # per-window score of the mean-square cost
+    B = g.T @ g
+    Hi = np.linalg.pinv(H)
+    return Hi @ B @ Hi
+
+
+def refine(prob, model, z_start, iterations=5, active=None, tol=1e-4):
+    """Levenberg-Marquardt fit of a model's free parameters from ``z_start``.
+
+    ``active``: indices of the parameters to fit (default all).  Returns a
+    :class:`Fit` with the last Jacobian and the sandwich covariance.
     """
+    free = model.free(prob.recal)
+    n = len(free)
+    act = np.arange(n) if active is None else np.asarray(active)
+    lo, hi = _bounds(free)
+    W, z0 = prob.prior_terms(free, z_start)
+    z = np.clip(np.array(z_start, dtype=float), lo, hi)
+    r = prob.residuals(model, [z])[0]
+    N = r.size
+    cost = _cost(prob, r, z, W, z0)
+    mu = 1e-3
+    J = None
+    for _ in range(iterations):
+        h = _steps([free[i] for i in act], z[act])
+        Z = []
+        for j, i in enumerate(act):
+            zz = z.copy()
+            zz[i] += h[j] if zz[i] + h[j] <= hi[i] else -h[j]
+            Z.append(zz)
+        R = prob.residuals(model, Z)
+        J = np.zeros((N, n))
+        for j, i in enumerate(act):
+            J[:, i] = (R[j] - r) / (Z[j][i] - z[i])
+        Ja = J[:, act]
+        H = Ja.T @ Ja / N + np.diag(W[act])
+        g = Ja.T @ r / N + W[act] * (z[act] - z0[act])
+        improved = False
+        for _ in range(3):
+            D = np.diag(np.maximum(np.diag(H), 1e-12))
+            step = -np.linalg.solve(H + mu * D, g)
+            zt = z.copy()
+            zt[act] = np.clip(z[act] + step, lo[act], hi[act])
+            rt = prob.residuals(model, [zt])[0]
+            ct = _cost(prob, rt, zt, W, z0)
+            if ct < cost:
+                rel = (cost - ct) / max(cost, 1e-300)
+                z, r, cost = zt, rt, ct
+                mu = max(mu / 5.0, 1e-6)
+                improved = True
+                break
+            mu *= 8.0
+        if not improved or rel < tol:
+            break
+    fit = Fit(model, free, z, float(np.sqrt(np.mean(r ** 2))), r, J)
+    if J is not None:
+        Ja = J[:, act]
+        H = Ja.T @ Ja / N + np.diag(W[act])
+        cov = np.zeros((n, n))
+        cov[np.ix_(act, act)] = _sandwich(prob, Ja, r, H)
+        fit.cov = cov
+    return fit
 
-    def __init__(self, win, P0, candidate, free, delay, z_all, active, S=None):
-        self.win, self.P0, self.cand, self.free, self.delay = win, P0, candidate, free, delay
-        self.S = S
-        self.z_all = np.array(z_all, dtype=float)
-        self.active = np.asarray(active, dtype=int)
-        self.nfev = 0
 
-    def full(self, z):
-        zf = self.z_all.copy()
-        zf[self.active] = z
-        return zf
+def _varpro(base, W, z0, rc, const=True, zb=None):
+    """Linear re-solve of the base parameters for residual vectors rc (m, N).
 
-    def values(self, z):
-        zf = self.full(z)
-        return np.array([f.from_z(zi) for f, zi in zip(self.free, zf)])
-
-    def batch(self, Z):
-        Ps = np.stack([plant_vector(self.P0, self.cand, self.values(z)) for z in Z])
-        self.nfev += len(Z)
-        pred = predict(self.win, Ps, [self.delay] * len(Z), self.cand.n_sub)
-        return project(residuals(self.win, pred), self.S).reshape(len(Z), -1)
-
-    def fun(self, z):
-        return self.batch([z])[0]
-
-    def jac(self, z):
-        n = len(z)
-        free = [self.free[i] for i in self.active]
-        h = np.array([1e-3 if f.log else 1e-3 * max(abs(zi), 1e-2) for f, zi in zip(free, z)])
-        Z = [z] + [z + h[i] * np.eye(n)[i] for i in range(n)]
-        R = self.batch(Z)
-        return ((R[1:] - R[0]) / h[:, None]).T
-
-    def solve(self, max_nfev):
-        lo = np.array([self.free[i].z_bounds[0] for i in self.active])
-        hi = np.array([self.free[i].z_bounds[1] for i in self.active])
-        pad = 1e-9 * (hi - lo)
-        z0 = np.clip(self.z_all[self.active], lo + pad, hi - pad)
-        sol = least_squares(self.fun, z0, jac=self.jac, bounds=(lo, hi), method="trf",
-                            x_scale="jac", max_nfev=max_nfev, ftol=1e-4, xtol=1e-4)
-        self.z_all = self.full(sol.x)
-        return float(np.sqrt(np.mean(sol.fun ** 2)))
-
-
-def fit_candidate(win, P0, candidate, recal, start, effect_nfev=None, joint_nfev=None, S=None):
-    """Fit recalibration + effect parameters of ``candidate`` on windows ``win``.
-
-    ``start`` holds starting values of the recalibration parameters (the
-    recalibrated nominal fit).  The effect's parameters are fitted first with
-    the recalibration held (from the best grid start), then all jointly for a
-    few iterations (``*_nfev`` bound the residual evaluations of each stage;
-    each Jacobian costs one batch more), for each of the candidate's command
-    delays.  Returns the best :class:`Fit`.
+    Returns (projected residuals (m, N), base steps (m, nb), costs (m,)).
+    ``const=False``: the linear part only (for projecting Jacobian columns).
     """
-    free = tuple(recal) + tuple(candidate.free)
-    n_recal = len(recal)
-    effect_nfev = candidate.effect_nfev if effect_nfev is None else effect_nfev
-    joint_nfev = candidate.joint_nfev if joint_nfev is None else joint_nfev
+    J = base.J
+    N = J.shape[0]
+    zb = base.z if zb is None else zb
+    H = J.T @ J / N + np.diag(W)
+    rhs = rc @ J / N + ((W * (zb - z0))[None, :] if const else 0.0)
+    d = -np.linalg.solve(H, rhs.T).T
+    rp = rc + d @ J.T
+    cost = np.mean(rp ** 2, axis=1) + np.sum(W[None, :] * (zb[None, :] + d - z0[None, :]) ** 2, axis=1)
+    return rp, d, cost
+
+
+def screen(prob, base, cand, delays=None):
+    """Fit candidate ``cand`` on top of the refined ``base`` fit (variable projection).
+
+    Returns a :class:`Fit` of the combined model whose base part is the base
+    values plus the linear re-solve (clipped to the bounds).  No covariance.
+    """
+    delays = tuple(delays) if delays is not None else (cand.delays if cand.delays != (0,) else (base.model.delay,))
+    nb = len(base.free)
+    Wb, z0b = prob.prior_terms(base.free, base.z)
+    zb0 = base.z.copy()
+    for name in cand.reset:       # parameters that absorb this effect start again from nominal
+        i = [f.name for f in base.free].index(name)
+        zb0[i] = z0b[i]
     best = None
-    for delay in candidate.delays:
-        starts = [list(start) + list(g) for g in candidate.grid] or \
-            [list(start) + [f.start for f in candidate.free]]
-        Z0 = [np.array([f.to_z(min(max(v, f.lo), f.hi)) for f, v in zip(free, s)]) for s in starts]
-        obj = Objective(win, P0, candidate, free, delay, Z0[0], np.arange(len(free)), S)
-        if len(Z0) > 1:
-            obj.z_all = Z0[int(np.argmin(np.sqrt(np.mean(obj.batch(Z0) ** 2, axis=1))))]
-        if candidate.free:
-            obj.active = np.arange(n_recal, len(free))
-            obj.solve(effect_nfev)
-        obj.active = np.arange(len(free))
-        train = obj.solve(joint_nfev)
-        if best is None or train < best.train_gap:
-            best = Fit(candidate, [f.name for f in free], obj.values(obj.z_all[obj.active]),
-                       delay, train, obj.nfev)
+    for delay in delays:
+        model = base.model.with_candidate(cand, delay)
+        free = model.free(prob.recal)
+        lo, hi = _bounds(free)
+        ne = len(cand.free)
+        if ne == 0:
+            r = prob.residuals(model, [zb0])[0]
+            rp, d, cost = _varpro(base, Wb, z0b, r[None], zb=zb0)
+            z = np.clip(zb0 + d[0], lo, hi)
+            fit = Fit(model, free, z, float(np.sqrt(np.mean(rp[0] ** 2))))
+            fit.extra["cost"] = float(cost[0])
+        else:
+            starts = cand.grid or (tuple(f.start for f in cand.free),)
+            TH = [z_of(cand.free, g) for g in starts]
+            R = prob.residuals(model, [np.concatenate([zb0, th]) for th in TH])
+            rp, d, cost = _varpro(base, Wb, z0b, R, zb=zb0)
+            k = int(np.argmin(cost))
+            th, r, c, dk, rpb = TH[k], R[k], cost[k], d[k], rp[k]
+            mu = 1e-3
+            for _ in range(cand.iterations):
+                h = _steps(cand.free, th)
+                Z = []
+                for j in range(ne):
+                    t2 = th.copy()
+                    t2[j] += h[j] if t2[j] + h[j] <= hi[nb + j] else -h[j]
+                    Z.append(np.concatenate([zb0, t2]))
+                Rj = prob.residuals(model, Z)
+                Jt = np.stack([(Rj[j] - r) / (Z[j][nb + j] - th[j]) for j in range(ne)], axis=1)
+                # projected Jacobian: the base parameters follow linearly
+                Pj, _, _ = _varpro(base, Wb, z0b, Jt.T, const=False, zb=zb0)   # (ne, N): (I - J H^-1 J^T / N) J_theta
+                A = Pj.T
+                N = A.shape[0]
+                Hh = A.T @ A / N
+                g = A.T @ rpb / N
+                ok = False
+                for _ in range(3):
+                    D = np.diag(np.maximum(np.diag(Hh), 1e-12))
+                    t_new = np.clip(th - np.linalg.solve(Hh + mu * D, g), lo[nb:], hi[nb:])
+                    rt = prob.residuals(model, [np.concatenate([zb0, t_new])])[0]
+                    rpt, dt, ct = _varpro(base, Wb, z0b, rt[None], zb=zb0)
+                    if ct[0] < c:
+                        rel = (c - ct[0]) / max(c, 1e-300)
+                        th, r, c, dk, rpb = t_new, rt, ct[0], dt[0], rpt[0]
+                        mu = max(mu / 5.0, 1e-6)
+                        ok = True
+                        break
+                    mu *= 8.0
+                if not ok or rel < 1e-4:
+                    break
+            z = np.clip(np.concatenate([zb0 + dk, th]), lo, hi)
+            fit = Fit(model, free, z, float(np.sqrt(np.mean(rpb ** 2))))
+            fit.extra["cost"] = float(c)
+        if best is None or fit.extra["cost"] < best.extra["cost"]:
+            best = fit
     return best
 
 
-def evaluate(win, P0, fit, S=None):
-    """Scaled residuals (K, W', 3) and gap of a fitted candidate on windows ``win``
-    (start-state directions S projected out when given)."""
-    P = fit.P(P0)
-    r = project(residuals(win, predict(win, P[None, :], [fit.delay], fit.candidate.n_sub)), S)[0]
-    return r, float(gap(r[None])[0])
+def evaluate(prob, fit):
+    """Projected residuals (K, W', 3) and gap of a fit on the windows of ``prob``."""
+    r = prob.residuals(fit.model, [fit.z])[0]
+    return r.reshape(prob.win.K, -1, 3), float(np.sqrt(np.mean(r ** 2)))

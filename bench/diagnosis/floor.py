@@ -11,7 +11,8 @@ same projection of the start-state directions).  Gaps
 are reported both raw and as their excess over this floor.
 """
 import numpy as np
-from scipy.signal import savgol_filter
+
+from .smooth import savgol
 
 from .replay import gap, predict, project, residuals, state_sensitivities
 from .windows import MAX_DELAY, Windows
@@ -38,7 +39,7 @@ def noise_levels(traces):
     for name in ("x", "p1", "p2"):
         s = np.concatenate([getattr(t, name) for t in traces])
         q = quantisation_step(s)
-        hf = np.concatenate([getattr(t, name) - savgol_filter(getattr(t, name), 9, 3) for t in traces])
+        hf = np.concatenate([getattr(t, name) - savgol(getattr(t, name), 9, 3) for t in traces])
         # a 9-sample cubic smoother leaves 1 - 0.42 of white noise power in the difference
         sigma2 = np.var(hf) / 0.58 - q * q / 12.0
         out.append((float(np.sqrt(max(sigma2, 0.0))), q))
@@ -57,8 +58,8 @@ def floor_gap(win, P, delay, n_sub, levels, seed=0):
         if q > 0:
             synth[..., i] = np.round(synth[..., i] / q) * q
     c = LEAD - 1                                             # sample start + LEAD
-    y0 = np.stack([savgol_filter(synth[:, :, 0], 11, 2, axis=1)[:, c],
-                   savgol_filter(synth[:, :, 0], 11, 2, deriv=1, delta=win.Ts, axis=1)[:, c],
+    y0 = np.stack([savgol(synth[:, :, 0], 11, 2, axis=1)[:, c],
+                   savgol(synth[:, :, 0], 11, 2, deriv=1, delta=win.Ts, axis=1)[:, c],
                    synth[:, c, 1], synth[:, c, 2]], axis=1)
     u = win.u[:, LEAD:LEAD + MAX_DELAY + W - LEAD]
     syn = Windows(win.starts + LEAD, win.trace, y0, u, synth[:, LEAD:],

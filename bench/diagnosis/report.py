@@ -1,4 +1,5 @@
 """diagnosis.json and report.html (with PNG figures) of a diagnosis, written whole or not at all."""
+import errno
 import html
 import json
 import os
@@ -7,6 +8,8 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from hydroservo.errors import BenchError
 
 from . import analysis
 
@@ -106,8 +109,8 @@ def _html(result, figs):
         f"<tr><td>{e(c['effect'])}</td><td>{c['held_out_excess']:.3f}</td><td>{c['shrink']:.2f}</td>"
         f"<td>{e(', '.join(f'{k}={v:.4g}' for k, v in c['parameters'].items() if k not in RECAL_NAMES) or '-')}</td>"
         f"<td>{e(c['evidence'])}</td></tr>" for c in r["ranking"])
-    params = "".join(f"<tr><td>{e(k)}</td><td>{v['nominal']:.4g}</td><td>{v['identified']:.4g}</td>"
-                     f"<td>{100 * v['change']:+.1f} %</td></tr>" for k, v in r["parameters"].items())
+    params = "".join(f"<tr><td>{e(k)}</td><td>{v.get('nominal', float('nan')):.4g}</td><td>{v['value']:.4g}</td>"
+                     f"<td>{100 * (v.get('change') or 0):+.1f} %</td></tr>" for k, v in r["parameters"].items())
     amb = "".join(f"<li>{e(a['effect'])}: {e(a['reason'])}</li>" for a in r["ambiguous_with"]) or "<li>none</li>"
     where = r["where"]
     wl = "".join(f"<li>{e(k)}: {100 * v:.0f} % of the gap</li>" for k, v in where["regimes"].items()) \
@@ -140,22 +143,109 @@ def public(result):
     return {k: v for k, v in result.items() if not k.startswith("_")}
 
 
-def write(result, out_dir):
-    """Write diagnosis.json, report.html and the figures into out_dir.
+TMP_PREFIX = ".diagnosis-"
 
-    Everything is produced in a temporary folder first and moved into place
-    only when complete, so a failure leaves out_dir as it was.
+
+def _pid_alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_stale(folder):
+    """Remove ``.diagnosis-PID-*`` folders in ``folder`` left by runs that are gone (killed)."""
+    removed = []
+    try:
+        entries = list(Path(folder).iterdir())
+    except OSError:
+        return removed
+    for p in entries:
+        if not (p.name.startswith(TMP_PREFIX) and p.is_dir()):
+            continue
+        parts = p.name[len(TMP_PREFIX):].split("-")
+        try:
+            pid = int(parts[0])
+        except ValueError:
+            pid = None
+        if pid is not None and pid != os.getpid() and _pid_alive(pid):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed
+
+
+class OutputError(BenchError):
+    """The output folder cannot be written (one line naming the path)."""
+
+
+def prepare_output(out_dir):
+    """Check that ``out_dir`` can receive the outputs, before any computation; returns a temp dir.
+
+    The temporary folder is made on the target's own filesystem (inside
+    ``out_dir`` when it exists, so a mount point works; else beside it), so
+    the final moves never cross filesystems (EXDEV).  Stale temporary folders
+    of killed runs are removed first.  Raises :class:`OutputError`.
     """
     out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".diagnosis-", dir=out_dir.parent))
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputError(f"--out {out_dir}: exists and is not a directory (--out names a folder)")
+    base = out_dir if out_dir.is_dir() else out_dir.parent
+    probe = base
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise OutputError(f"--out {out_dir}: {probe} is not a directory")
     try:
-        figs = _figures(result, tmp)
-        (tmp / "diagnosis.json").write_text(json.dumps(public(result), indent=2) + "\n", encoding="utf-8")
-        (tmp / "report.html").write_text(_html(result, figs), encoding="utf-8")
-        out_dir.mkdir(exist_ok=True)
-        for f in tmp.iterdir():
-            os.replace(f, out_dir / f.name)
+        base.mkdir(parents=True, exist_ok=True)
+        clean_stale(base)
+        tmp = Path(tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{os.getpid()}-", dir=base))
+        (tmp / ".probe").write_bytes(b"x")
+        (tmp / ".probe").unlink()
+    except OSError as exc:
+        raise OutputError(f"--out {out_dir}: cannot write there ({exc.strerror or exc})") from None
+    return tmp
+
+
+def write(result, out_dir, tmp=None, export=None):
+    """Write diagnosis.json, report.html and the figures into out_dir (and the rig TOML ``export``).
+
+    Everything is produced in a temporary folder first (on the target's
+    filesystem) and moved into place only when complete, so a failure leaves
+    out_dir as it was.  ``tmp``: the folder from :func:`prepare_output`.
+    """
+    out_dir = Path(out_dir)
+    tmp = prepare_output(out_dir) if tmp is None else Path(tmp)
+    try:
+        try:
+            figs = _figures(result, tmp)
+            (tmp / "diagnosis.json").write_text(json.dumps(public(result), indent=2) + "\n", encoding="utf-8")
+            (tmp / "report.html").write_text(_html(result, figs), encoding="utf-8")
+            ex_tmp = None
+            if export is not None:
+                from .export import rig_toml
+                ex_tmp = tmp / ".export.toml"
+                ex_tmp.write_text(rig_toml(result), encoding="utf-8")
+            out_dir.mkdir(exist_ok=True)
+            for f in tmp.iterdir():
+                if f.name != ".export.toml":
+                    os.replace(f, out_dir / f.name)
+            if ex_tmp is not None:
+                export = Path(export)
+                try:
+                    os.replace(ex_tmp, export)
+                except OSError as exc:
+                    if exc.errno != errno.EXDEV:
+                        raise
+                    part = export.with_name(f".{export.name}.part")
+                    shutil.copyfile(ex_tmp, part)
+                    os.replace(part, export)
+        except OSError as exc:
+            raise OutputError(f"--out {out_dir}: cannot write the outputs "
+                              f"({exc.strerror or exc}{': ' + str(exc.filename) if exc.filename else ''})") from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return out_dir / "diagnosis.json", out_dir / "report.html"

@@ -12,16 +12,22 @@ projected out of the residuals (:func:`replay.project`).
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
+
+from .smooth import savgol
 
 #: samples per window (0.3 s at 500 Hz)
 WINDOW = 150
 #: samples kept ahead of each window for delayed-command candidates
-MAX_DELAY = 4
+MAX_DELAY = 6
 #: first samples of each window left out of the cost (initial-state transients)
 BURN_IN = 5
 #: |v| below this (m/s) at a window start counts as "at rest"
 V_REST = 3e-4
+#: at most this many training / held-out windows: longer data are subsampled
+#: by evenly spaced windows, so the cost of a diagnosis is bounded whatever
+#: the trace length (a 10-minute trace costs what 60 s cost)
+MAX_TRAIN_WINDOWS = 200
+MAX_HELD_WINDOWS = 120
 
 
 @dataclass
@@ -56,13 +62,16 @@ class Windows:
 def state_estimates(trace):
     """Smoothed x, v, p1, p2 of a whole trace (arrays of its length)."""
     Ts = 1.0 / trace.rate
-    x = savgol_filter(trace.x, 11, 2)
-    v = savgol_filter(trace.x, 11, 2, deriv=1, delta=Ts)
+    x = savgol(trace.x, 11, 2)
+    v = savgol(trace.x, 11, 2, deriv=1, delta=Ts)
     return x, v, trace.p1.copy(), trace.p2.copy()
 
 
-def make_windows(traces, start=0.0, stop=None, window=WINDOW, step=None):
-    """Windows over [start, stop) seconds of each trace (stop None: to the end)."""
+def make_windows(traces, start=0.0, stop=None, window=WINDOW, step=None, max_windows=None):
+    """Windows over [start, stop) seconds of each trace (stop None: to the end).
+
+    ``max_windows``: keep at most this many, evenly spaced over all windows.
+    """
     step = window if step is None else step
     parts = []
     for ti, tr in enumerate(traces):
@@ -83,4 +92,8 @@ def make_windows(traces, start=0.0, stop=None, window=WINDOW, step=None):
     if not parts:
         raise ValueError("no replay window fits in the data")
     Ts = parts[0][6]
-    return Windows(*(np.concatenate([p[i] for p in parts]) for i in range(6)), Ts)
+    w = Windows(*(np.concatenate([p[i] for p in parts]) for i in range(6)), Ts)
+    if max_windows is not None and w.K > max_windows:
+        keep = np.unique(np.round(np.linspace(0, w.K - 1, max_windows)).astype(int))
+        w = w.subset(keep)
+    return w
