@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.sweep import batch as bt
-from bench import metrics as mt
+from bench.sweep import batch
+from bench import metrics
 from bench.experiment.scenarios import get_scenario
 from hydroservo import closed_loop
 from hydroservo import controller as ctl
@@ -35,7 +35,7 @@ def rel_diff(a, b):
 @pytest.mark.parametrize("name", ["position_sine_4hz", "step_rise_0.15s", "force_sine_6hz"])
 def test_batch_equals_scalar(rig, name):
     sc = get_scenario(name)
-    b = bt.make_batch(sc, CASES, rig, duration=0.6)
+    b = batch.make_batch(sc, CASES, rig, duration=0.6)
     assert all(e is None for e in b.errors)
     rec = b.run()
     assert rec.shape == (len(CASES), b.n_samples, closed_loop.N_COLUMNS)
@@ -50,7 +50,7 @@ def test_batch_equals_scalar(rig, name):
 def test_nominal_case_is_the_emulators_loop(rig):
     """Case {} is the plain nominal experiment (same vectors as the emulator's run)."""
     sc = get_scenario("position_sine_4hz")
-    b = bt.make_batch(sc, [{}], rig, duration=0.3)
+    b = batch.make_batch(sc, [{}], rig, duration=0.3)
     P = rig.plant_vector()
     assert np.array_equal(b.P[0], P)
     assert np.array_equal(b.Pc[0], sc.controller_vector(rig))
@@ -59,11 +59,11 @@ def test_nominal_case_is_the_emulators_loop(rig):
 
 def test_plant_and_model_perturbations_go_to_their_own_vectors(rig):
     sc = get_scenario("position_sine_2hz")
-    b = bt.make_batch(sc, [{"plant.c": 2e-7}, {"model.c": 2e-7}, {"model.coulomb": 300.0},
+    b = batch.make_batch(sc, [{"plant.c": 2e-7}, {"model.c": 2e-7}, {"model.coulomb": 300.0},
                            {"plant.coulomb_neg": 350.0}], rig, duration=0.1)
     P0, Pc0 = rig.plant_vector(), sc.controller_vector(rig)
     for n in ("c1", "c2", "c3", "c4"):
-        assert b.P[0, PLANT_INDEX[n]] == 2e-7 and b.Pc[1, bt.MODEL_SLOTS[n]] == 2e-7
+        assert b.P[0, PLANT_INDEX[n]] == 2e-7 and b.Pc[1, batch.MODEL_SLOTS[n]] == 2e-7
     assert np.array_equal(b.Pc[0], Pc0) and np.array_equal(b.P[1], P0)
     assert b.Pc[2, ctl.C_FC_POS] == b.Pc[2, ctl.C_FC_NEG] == 300.0
     # without stiction the breakaway level follows the Coulomb level
@@ -73,7 +73,7 @@ def test_plant_and_model_perturbations_go_to_their_own_vectors(rig):
 
 def test_bad_case_is_reported_and_the_others_run(rig):
     sc = get_scenario("position_sine_4hz")
-    rec, errors = bt.simulate_cases(sc, [{}, {"plant.beta": 1e3}, {"model.mass": -5.0}, {}], rig,
+    rec, errors = batch.simulate_cases(sc, [{}, {"plant.beta": 1e3}, {"model.mass": -5.0}, {}], rig,
                                     duration=0.2)
     assert errors[0] is None and errors[3] is None
     assert "beta" in errors[1] and "outside" in errors[1]
@@ -83,13 +83,13 @@ def test_bad_case_is_reported_and_the_others_run(rig):
 
 
 def test_targets():
-    assert bt.expand("model.c") == ["model.c1", "model.c2", "model.c3", "model.c4"]
-    assert bt.expand("plant.coulomb") == ["plant.coulomb_pos", "plant.coulomb_neg"]
-    assert bt.nominal_value("model.mass") == 454.0
-    assert bt.nominal_value("plant.beta") == 1.0e9
+    assert batch.expand("model.c") == ["model.c1", "model.c2", "model.c3", "model.c4"]
+    assert batch.expand("plant.coulomb") == ["plant.coulomb_pos", "plant.coulomb_neg"]
+    assert batch.nominal_value("model.mass") == 454.0
+    assert batch.nominal_value("plant.beta") == 1.0e9
     for bad in ("mass", "model.stroke", "plant.nonsense", "gain.c1"):
         with pytest.raises(ParameterError):
-            bt.expand(bad)
+            batch.expand(bad)
 
 
 # --- against the FMU co-simulation -----------------------------------------------------
@@ -108,12 +108,12 @@ def test_batch_within_the_tube_of_the_fmus(rig):
                     f"(or set BENCH_FMU_DIR)")
     sc = get_scenario("position_sine_4hz")
     heavy = rig.with_values(mass=500.0)
-    b = bt.make_batch(sc, [{}, {"plant.mass": 500.0, "model.mass": 500.0}], rig, duration=0.5)
+    b = batch.make_batch(sc, [{}, {"plant.mass": 500.0, "model.mass": 500.0}], rig, duration=0.5)
     rec = b.run()
     for k, r in enumerate((rig, heavy)):
         fmu = master.run_fmus(sc, r, duration=0.5, fmu_dir=fmu_dir)
         ref = {c: fmu[c] for c in ("time", "x", "v", "p1", "p2", "u")}
-        cand = {c: rec[k][:, bt.COL[c]] for c in ("time", "x", "v", "p1", "p2", "u")}
+        cand = {c: rec[k][:, batch.COL[c]] for c in ("time", "x", "v", "p1", "p2", "u")}
         for res in tube.compare_traces(ref, cand, ["x", "v", "p1", "p2", "u"]):
             assert res.passed, (k, res)
 
@@ -123,10 +123,10 @@ def test_batch_within_the_tube_of_the_fmus(rig):
 def test_peak_and_rms():
     t = np.linspace(0.0, 1.0, 1001)
     e = np.sin(2 * np.pi * 5 * t)
-    assert mt.peak_error(e) == pytest.approx(1.0, abs=1e-6)
-    assert mt.rms_error(e) == pytest.approx(1 / math.sqrt(2), rel=1e-3)
+    assert metrics.peak_error(e) == pytest.approx(1.0, abs=1e-6)
+    assert metrics.rms_error(e) == pytest.approx(1 / math.sqrt(2), rel=1e-3)
     e2 = np.where(t < 0.5, 10.0, 1.0)
-    assert mt.peak_error(e2, t, 0.5) == 1.0 and mt.rms_error(e2, t, 0.5) == 1.0
+    assert metrics.peak_error(e2, t, 0.5) == 1.0 and metrics.rms_error(e2, t, 0.5) == 1.0
 
 
 def test_settling_time():
@@ -134,12 +134,12 @@ def test_settling_time():
     step = 0.02
     e = np.where(t >= 1.0, step * np.exp(-(t - 1.0) / 0.1), step)
     # |e| = 2 % of the step at t - 1 = 0.1 ln 50 = 0.391 s
-    st = mt.settling_time(t, e, 1.0, step, frac=0.02)
+    st = metrics.settling_time(t, e, 1.0, step, frac=0.02)
     assert st == pytest.approx(0.1 * math.log(50.0), abs=0.003)
-    assert mt.settling_time(t, 0 * e, 1.0, step) == 0.0
-    assert mt.settling_time(t, np.ones_like(t), 1.0, step) == math.inf
+    assert metrics.settling_time(t, 0 * e, 1.0, step) == 0.0
+    assert metrics.settling_time(t, np.ones_like(t), 1.0, step) == math.inf
     # an absolute band wider than 2 % of the step
-    assert mt.settling_time(t, e, 1.0, step, abs_band=step * 0.1) < st
+    assert metrics.settling_time(t, e, 1.0, step, abs_band=step * 0.1) < st
 
 
 def test_amplitude_and_phase():
@@ -147,25 +147,25 @@ def test_amplitude_and_phase():
     f = 4.0
     ref = 0.61 + 0.005 * np.sin(2 * np.pi * f * t)
     y = 0.61 + 0.004 * np.sin(2 * np.pi * f * t - math.radians(30.0)) + 1e-4 * np.sin(2 * np.pi * 3 * f * t)
-    ratio, lag = mt.amplitude_phase(t, y, ref, f, settle=0.5)
+    ratio, lag = metrics.amplitude_phase(t, y, ref, f, settle=0.5)
     assert ratio == pytest.approx(0.8, rel=1e-6)
     assert lag == pytest.approx(30.0, abs=1e-4)
-    off, amp, ph = mt.fit_fundamental(t, ref, f)
+    off, amp, ph = metrics.fit_fundamental(t, ref, f)
     assert (off, amp, ph) == pytest.approx((0.61, 0.005, 0.0), abs=1e-9)
-    assert math.isnan(mt.fit_fundamental(t[:10], ref[:10], f)[1])
+    assert math.isnan(metrics.fit_fundamental(t[:10], ref[:10], f)[1])
 
 
 def test_evaluate_on_records(rig):
-    names = list(mt.METRICS)
+    names = list(metrics.METRICS)
     for name in ("position_sine_4hz", "step_rise_0.15s", "force_sine_6hz"):
         sc = get_scenario(name)
-        rec, _ = bt.simulate_cases(sc, [{}], rig)
-        vals = mt.evaluate(rec[0], sc, names, settle=0.5)
+        rec, _ = batch.simulate_cases(sc, [{}], rig)
+        vals = metrics.evaluate(rec[0], sc, names, settle=0.5)
         assert all(v is None or math.isfinite(v) for v in vals.values()), vals
         assert (vals["settling_time"] is None) == (name != "step_rise_0.15s")
         assert (vals["amplitude_ratio"] is None) == (name == "step_rise_0.15s")
     sc = get_scenario("position_sine_4hz")
-    rec, _ = bt.simulate_cases(sc, [{}], rig)
-    v = mt.evaluate(rec[0], sc, ["peak_error", "amplitude_ratio", "phase_lag"], settle=0.5)
+    rec, _ = batch.simulate_cases(sc, [{}], rig)
+    v = metrics.evaluate(rec[0], sc, ["peak_error", "amplitude_ratio", "phase_lag"], settle=0.5)
     assert v["peak_error"] < 1e-3          # 0.51 cm sine tracked within 1 mm
     assert 0.9 < v["amplitude_ratio"] < 1.1 and abs(v["phase_lag"]) < 10.0

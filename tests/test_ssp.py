@@ -16,7 +16,7 @@ from xml.etree import ElementTree as ET
 import numpy as np
 import pytest
 
-from bench.fmi import master as M
+from bench.fmi import master
 from bench.interop import ssp
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,7 +48,7 @@ needs_ecos = pytest.mark.skipif(
 
 @pytest.fixture(scope="module")
 def fmu_dir():
-    return M.ensure_fmus(log=lambda *_: None)
+    return master.ensure_fmus(log=lambda *_: None)
 
 
 @pytest.fixture(scope="module")
@@ -106,9 +106,9 @@ def test_parameter_values_are_the_masters(system):
     """Exactly the values bench.fmi.master sets (same mapping functions), bit for bit."""
     path, exp = system
     root, _ = _ssd(path)
-    expected = {"Trajectory": M.trajectory_parameters(exp),
-                "NonlinearController": M.controller_parameters(exp),
-                "HydraulicPlant": M.plant_parameters(exp)}
+    expected = {"Trajectory": master.trajectory_parameters(exp),
+                "NonlinearController": master.controller_parameters(exp),
+                "HydraulicPlant": master.plant_parameters(exp)}
     for comp in root.iter(_ns("ssd:Component")):
         psets = comp.findall(".//" + _ns("ssv:ParameterSet"))
         assert len(psets) == 1 and psets[0].get("name") == ssp.PARAMETER_SET
@@ -137,7 +137,7 @@ def test_fmpy_reads_the_ssd_with_schema_validation(system):
 def test_jacobi_differs_from_gauss_seidel(system, fmu_dir):
     """The scheme matters: the extra sample of delay changes the force loop."""
     _, exp = system
-    d = ssp.relative_difference(ssp.run_jacobi(exp), M.run_fmus(exp), ("u", "F"))
+    d = ssp.relative_difference(ssp.run_jacobi(exp), master.run_fmus(exp), ("u", "F"))
     assert d["u"] > 1e-3 and d["F"] > 1e-3
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.verify import reference as R
+from bench.verify import check, reference
 from bench.verify import tube
 from hydroservo import closed_loop
 from hydroservo.rig import nominal_rig
@@ -129,12 +129,12 @@ def _rk4_trace(case, rig, plant_only=True):
     s = case.setup(rig)
     if plant_only:
         s["Pc"] = case.setup()["Pc"]
-    rec = R.run_rk4(s)
-    return tube._trace_from_record(rec, closed_loop.COLUMNS)
+    rec = reference.run_rk4(s)
+    return check.trace_from_record(rec, closed_loop.COLUMNS)
 
 
 def _checks(name, trace):
-    ref = R.load_reference(name)
+    ref = reference.load_reference(name)
     return {r.tube.variable: r.tube for r in tube.check_trace(ref, trace)}
 
 
@@ -146,17 +146,17 @@ def _checks(name, trace):
 ])
 def test_one_percent_parameter_change_fails(name, change, failing):
     rig = nominal_rig()
-    nominal = _checks(name, _rk4_trace(R.get_case(name), rig))
+    nominal = _checks(name, _rk4_trace(reference.get_case(name), rig))
     assert all(r.passed for r in nominal.values()), nominal
     changed = rig.with_values(**{k: rig[k] * f for k, f in change.items()})
-    res = _checks(name, _rk4_trace(R.get_case(name), changed))
+    res = _checks(name, _rk4_trace(reference.get_case(name), changed))
     failed = {v for v, r in res.items() if not r.passed}
     assert failing <= failed, {v: round(r.relative_excursion, 2) for v, r in res.items()}
 
 
 # ----------------------------------------------------------------------------- scenarios
 def test_in_process_passes_fast_subset():
-    results = tube.check_scenarios(FAST, tube.in_process_runner)
+    results = check.check_scenarios(FAST, check.in_process_runner)
     assert {r.reference for r in results} == set(FAST)
     bad = [(r.reference, r.tube.variable, r.tube.relative_excursion) for r in results if not r.passed]
     assert not bad
@@ -170,8 +170,8 @@ def test_in_process_passes_step_case_with_horizon_logic():
     rest: one strict segment when the reference is predictable to its end,
     strict up to the horizon and loose after it otherwise."""
     name = "step_rise_0.15s"
-    ref = R.load_reference(name)
-    results = tube.check_scenarios([name], tube.in_process_runner)
+    ref = reference.load_reference(name)
+    results = check.check_scenarios([name], check.in_process_runner)
     segments = {r.segment for r in results}
     assert len(segments) == (1 if ref.meta["predictable_until"] is None else 2)
     assert all(r.passed for r in results), [(r.segment, r.tube.variable) for r in results if not r.passed]
@@ -214,8 +214,8 @@ def test_check_command_fails_on_a_wrong_reference(tmp_path, capsys):
     from bench.cli import main
     name = "force_sine_20hz"
     for suffix in ("_ref.csv", "_ref.opt", "_ref.json"):
-        shutil.copy(R.REFERENCE_DIR / f"{name}{suffix}", tmp_path / f"{name}{suffix}")
-    data = R.read_csv(tmp_path / f"{name}_ref.csv")
+        shutil.copy(reference.REFERENCE_DIR / f"{name}{suffix}", tmp_path / f"{name}{suffix}")
+    data = reference.read_csv(tmp_path / f"{name}_ref.csv")
     data["p1"] = data["p1"] + 5e3
     cols = list(data)
     np.savetxt(tmp_path / f"{name}_ref.csv", np.column_stack([data[c] for c in cols]),
@@ -231,5 +231,5 @@ def test_failed_run_is_a_failed_row():
 
     def broken(case):
         raise BenchError("FMU refused a parameter")
-    res = tube.check_scenarios(["force_sine_20hz"], broken)
+    res = check.check_scenarios(["force_sine_20hz"], broken)
     assert len(res) == 1 and not res[0].passed and "refused" in res[0].tube.note
