@@ -310,7 +310,8 @@ class Slave:
 def slave(tmp_path_factory):
     if not (FMU_DIR / "HydraulicPlant.fmu").is_file():
         pytest.skip("FMUs not built (python build_fmus.py)")
-    s = Slave(tmp_path_factory.mktemp("hil"), "--sessions", "0", "--timeout", "3", "--record-steps")
+    s = Slave(tmp_path_factory.mktemp("hil"), "--sessions", "0", "--heartbeat", "1",
+              "--record-steps")
     yield s
     s.close()
 
@@ -476,7 +477,7 @@ def test_wrong_slave_is_refused_with_a_message(slave, tmp_path):
 
 @NEEDS_FMUS
 def test_vanishing_master_ends_the_plant_run_cleanly(tmp_path):
-    s = Slave(tmp_path, "--timeout", "1", role="rig")
+    s = Slave(tmp_path, "--heartbeat", "1", "--release", "1", role="rig")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "fmu_src")]))
     ctl = subprocess.Popen([sys.executable, "-m", "bench", "hil", "controller", "--plant",
                             f"{s.addr[0]}:{s.addr[1]}", "--duration", "30", "--out",
@@ -493,7 +494,9 @@ def test_vanishing_master_ends_the_plant_run_cleanly(tmp_path):
     log = s.log
     assert rc == 1
     assert "Traceback" not in log
-    assert "silent for 1 s" in log and "fail-safe" in log
+    # the description declares a 1 s heartbeat: the error path, announced, then released
+    assert "heartbeat missed: no INF_state from 127.0.0.1:" in log and "fail-safe" in log
+    assert "in ERROR_RESOLVED; session released" in log
     if not (FMU_DIR / "HydraulicRig.fmu").is_file():
         assert "HydraulicRig.fmu is not built yet" in log
     r = json.loads(s.report.read_text())[-1]
@@ -502,7 +505,7 @@ def test_vanishing_master_ends_the_plant_run_cleanly(tmp_path):
 
 @NEEDS_FMUS
 def test_vanishing_plant_ends_the_controller_run_cleanly(tmp_path):
-    s = Slave(tmp_path, "--timeout", "5")
+    s = Slave(tmp_path)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "fmu_src")]))
     out = tmp_path / "out"
     ctl = subprocess.Popen([sys.executable, "-m", "bench", "hil", "controller", "--plant",

@@ -1,6 +1,7 @@
 """python -m bench hil: the FMUs in a real-time 500 Hz loop across a UDP link (DCP 1.0).
 
-    python -m bench hil plant|rig --bind HOST:PORT [--timeout S]
+    python -m bench hil plant|rig --bind HOST:PORT [--describe SD.xml] [--heartbeat S]
+                                  [--effects SPEC (rig)]
     python -m bench hil controller --plant HOST:PORT [--scenario NAME] --duration S --out DIR
 
 ``plant`` serves HydraulicPlant.fmu (``rig``: HydraulicRig.fmu, or the plant
@@ -8,7 +9,7 @@ with a message while that FMU is not built) as a DCP slave stepping in real
 time; ``controller`` runs the Trajectory and controller FMUs against it in
 real time and writes the trace plus a timing report.  Both bind to loopback
 unless told otherwise.  Timing convention and the DCP subset:
-bench/hil/slave.py, bench/hil/dcp.py.
+bench/hil/plant_slave.py, bench/hil/dcp/; with another DCP tool: docs/HIL.md.
 """
 NAME = "hil"
 HELP = "hardware in the loop: plant FMU and controller FMUs at 500 Hz over UDP (DCP 1.0)"
@@ -25,7 +26,8 @@ def add_arguments(p):
                         f"default 127.0.0.1:0, any free port)")
     p.add_argument("--plant", default=DEFAULT_ADDR, help="controller: HOST:PORT of the plant slave")
     p.add_argument("--timeout", type=float, default=2.0,
-                   help="seconds of silence after which the peer is taken as gone (default 2)")
+                   help="controller: seconds of the plant's silence after which it is taken as "
+                        "gone (default 2); plant/rig: see --heartbeat")
     p.add_argument("--window", type=float, default=None,
                    help="fraction of Ts to wait for the peer's sample before holding the last "
                         "one (plant default 0.8, controller 0.5)")
@@ -39,6 +41,18 @@ def add_arguments(p):
     p.add_argument("--cpu", type=int, default=None,
                    help="opt-in: pin this process to that CPU (os.sched_setaffinity)")
     g = p.add_argument_group("plant/rig")
+    g.add_argument("--heartbeat", type=float, default=None,
+                   help="declare heartbeat monitoring: without an INF_state from the master for "
+                        "this many seconds the slave goes to ERROR_HANDLING (fail-safe u = 0) "
+                        "and ERROR_RESOLVED (default: not monitored, as DCPLib masters expect "
+                        "unless the description declares it)")
+    g.add_argument("--release", type=float, default=None,
+                   help="seconds a session waits in ERROR_RESOLVED for STC_reset or "
+                        "STC_deregister before the slave goes back to ALIVE (default 30)")
+    g.add_argument("--effects", default="",
+                   help="rig: unmodelled effects of the emulator, as for `bench record --effects` "
+                        "(e.g. valve_dynamics=fn=80,leakage; python -m bench record "
+                        "--list-effects)")
     g.add_argument("--watchdog", type=float, default=0.05,
                    help="seconds without a fresh command before the fail-safe u = 0 (default 0.05)")
     g.add_argument("--sessions", type=int, default=1,
@@ -85,6 +99,7 @@ def _faults(args):
 
 def _addr(text, what):
     from hydroservo.errors import BenchError
+
     from bench.hil.dcp import parse_hostport
     try:
         return parse_hostport(text)
@@ -94,6 +109,7 @@ def _addr(text, what):
 
 def _scheduling(args):
     from hydroservo.errors import BenchError
+
     from bench.hil.realtime import set_realtime_priority
     try:
         text = set_realtime_priority(args.rt_priority)
@@ -109,7 +125,33 @@ def _scheduling(args):
     return text
 
 
+def _check_numbers(args):
+    """Refuse NaN, infinite and negative settings before anything starts."""
+    import math
+
+    from hydroservo.errors import BenchError
+    checks = [("--watchdog", args.watchdog, False), ("--timeout", args.timeout, False),
+              ("--heartbeat", args.heartbeat, False), ("--release", args.release, False),
+              ("--window", args.window, False), ("--duration", args.duration, False),
+              ("--mute-after", args.mute_after, True)]
+    for flag, value, zero_ok in checks:
+        if value is None:
+            continue
+        if not math.isfinite(value) or value < 0 or (value == 0 and not zero_ok):
+            raise BenchError(f"hil: {flag} {value}: must be a finite number "
+                             f"{'>= 0' if zero_ok else '> 0'}")
+    if args.window is not None and args.window > 1:
+        raise BenchError(f"hil: --window {args.window}: a fraction of Ts in (0, 1]")
+    for flag in ("drop", "duplicate", "reorder", "garbage"):
+        value = getattr(args, flag)
+        if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+            raise BenchError(f"hil: --{flag} {value}: a probability in [0, 1]")
+    if args.role != "rig" and args.effects:
+        raise BenchError("hil: --effects is for `hil rig` (the rig emulator FMU)")
+
+
 def run(args):
+    _check_numbers(args)
     args.scheduling = _scheduling(args)
     if args.role == "controller":
         return run_controller(args)
@@ -118,12 +160,22 @@ def run(args):
 
 def run_plant(args):
     import sys
-    from bench.hil.plant_slave import DcpPlantSlave, open_plant_model, DEFAULT_WINDOW
+
     from hydroservo.errors import BenchError
+
+    from bench.hil.plant_slave import DEFAULT_RELEASE, DEFAULT_WINDOW, DcpPlantSlave, open_plant_model
     bind = _addr(args.bind or DEFAULT_ADDR, "--bind")
-    model = open_plant_model(args.role, args.fmu_dir, args.backend)
+    effects = None
+    if args.effects:
+        from bench.emulator import parse_effects
+        effects = parse_effects(args.effects)  # ParameterError (a BenchError): one line
+    model = open_plant_model(args.role, args.fmu_dir, args.backend, effects=effects)
+    if effects:
+        print(f"hil rig: effects {effects}", file=sys.stderr, flush=True)
     try:
-        slave = DcpPlantSlave(model, bind, timeout=args.timeout, watchdog=args.watchdog,
+        slave = DcpPlantSlave(model, bind, heartbeat=args.heartbeat,
+                              release=args.release if args.release is not None else DEFAULT_RELEASE,
+                              watchdog=args.watchdog,
                            window=args.window if args.window is not None else DEFAULT_WINDOW,
                            faults=_faults(args), describe=args.describe, report_path=args.report,
                            record_steps=args.record_steps)
@@ -140,8 +192,9 @@ def run_plant(args):
 
 def run_controller(args):
     from hydroservo.errors import BenchError
-    from bench.hil.controller_master import DEFAULT_WINDOW, format_report, run_hil
+
     from bench.experiment.scenarios import get_scenario
+    from bench.hil.controller_master import DEFAULT_WINDOW, format_report, run_hil
     if not args.out:
         raise BenchError("hil controller: --out DIR is required")
     plant = _addr(args.plant, "--plant")

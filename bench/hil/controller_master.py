@@ -36,20 +36,18 @@ exchange format), ``timing.txt`` (the timing report), ``timing.json``,
 """
 import gc
 import json
-import math
 import struct
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
-
 from hydroservo.errors import BenchError
 
 from bench.hil import dcp
 from bench.hil.dcp import Error, PduType, State
-from bench.hil.realtime import Pacer, Timing, format_summary, lateness_histogram, quiet_gc
 from bench.hil.plant_slave import InputChannel
+from bench.hil.realtime import Pacer, Timing, format_summary, lateness_histogram, quiet_gc
 
 #: Data ids of the two directions.
 DATA_COMMAND, DATA_SENSORS = 1, 2
@@ -76,8 +74,14 @@ class FmuControllerSide:
     backend = "fmu"
 
     def __init__(self, exp, fmu_dir=None):
-        from bench.fmi.master import (CONTROLLER_IO, FmuUnit, controller_parameters, fmu_path,
-                                  trajectory_parameters, TRAJ_OUTPUTS)
+        from bench.fmi.master import (
+            CONTROLLER_IO,
+            TRAJ_OUTPUTS,
+            FmuUnit,
+            controller_parameters,
+            fmu_path,
+            trajectory_parameters,
+        )
         self.exp = exp
         self.units = []
         try:
@@ -261,10 +265,18 @@ class HilMaster:
         self.stale = []
         self.events = []
         self.malformed_log = 0
+        self.seq_at_register = 0
+        self.y_base = 0              # sequence id of the plant's output at sample 0
+        self.sent_before_run = 0     # output samples the slave sent before RUNNING
+        self.heartbeat_ns = None     # send INF_state this often (the slave monitors it)
+        self.last_heartbeat_ns = 0
+        self.nacks = 0
 
     # -- control transactions
     def _rx_control(self, data):
-        """Bookkeeping of a response/notification; returns the decoded PDU or None."""
+        """Bookkeeping of a response/notification; returns the decoded PDU or None.
+        An output sample of the plant before RUNNING (the initial outputs of
+        STC_send_outputs) goes into the sensor channel."""
         try:
             pdu = dcp.decode(data)
         except dcp.MalformedPdu as exc:
@@ -273,7 +285,20 @@ class HilMaster:
         if pdu.type == PduType.NTF_state_changed:
             self.slave_state = State(pdu.state_id) if pdu.state_id in State._value2member_map_ \
                 else pdu.state_id
+        elif pdu.type == PduType.DAT_input_output and pdu.data_id == DATA_SENSORS and \
+                len(pdu.payload) == 8 * len(PLANT_OUTPUTS):
+            vals = struct.unpack(f"<{len(PLANT_OUTPUTS)}d", pdu.payload)
+            self.channel.accept(pdu.seq, vals, time.perf_counter_ns(), 0)
         return pdu
+
+    def _heartbeat(self):
+        """An INF_state when the slave's heartbeat interval asks for one (it
+        takes the next control sequence id; its RSP_state_ack is not awaited)."""
+        now = time.perf_counter_ns()
+        if self.heartbeat_ns and now - self.last_heartbeat_ns > self.heartbeat_ns:
+            self.last_heartbeat_ns = now
+            self.seq = (self.seq + 1) & 0xFFFF
+            self.link.send(dcp.encode(PduType.INF_state, seq=self.seq, receiver=SLAVE_ID))
 
     def _malformed(self, exc):
         self.channel.counts["malformed"] += 1
@@ -291,6 +316,7 @@ class HilMaster:
         data = dcp.encode(ptype, seq=seq, **fields)
         name = what or PduType(ptype).name
         acked = False
+        resyncs = 0
         for attempt in range(self.retries + 1):
             self.link.send(data)
             t_end = time.monotonic() + self.retry_s
@@ -305,9 +331,27 @@ class HilMaster:
                     acked = True
                 elif pdu.type == PduType.RSP_nack and pdu.resp_seq == seq:
                     err = Error(pdu.error) if pdu.error in Error._value2member_map_ else pdu.error
-                    raise HilError(self._nack_message(name, err))
+                    if err == Error.INVALID_SEQUENCE_ID and attempt > 0 and \
+                            pdu.exp_seq == (seq + 1) & 0xFFFF:
+                        acked = True   # a retransmission of a PDU the slave took already
+                    elif err == Error.INVALID_SEQUENCE_ID and resyncs < 2 and \
+                            pdu.exp_seq != seq:
+                        resyncs += 1   # a lost heartbeat: continue where the slave expects
+                        self.seq = seq = pdu.exp_seq
+                        data = dcp.encode(ptype, seq=seq, **fields)
+                        self.link.send(data)
+                        continue
+                    elif err == Error.PROTOCOL_ERROR_PDU_NOT_ALLOWED_IN_THIS_STATE and \
+                            ptype == PduType.STC_register:
+                        raise HilError(self._busy_message())
+                    else:
+                        self.nacks += 1
+                        raise HilError(self._nack_message(name, err))
                 if acked and (state is None or self.slave_state == state):
                     return pdu
+                if self.slave_state in (State.ERROR_HANDLING, State.ERROR_RESOLVED) and \
+                        ptype not in (PduType.STC_reset, PduType.STC_deregister):
+                    raise HilError(self._error_message(name))
             if acked:
                 break
         if not acked:
@@ -325,10 +369,51 @@ class HilMaster:
             if pdu is not None and pdu.type == PduType.RSP_nack and pdu.resp_seq == seq:
                 err = Error(pdu.error) if pdu.error in Error._value2member_map_ else pdu.error
                 raise HilError(self._nack_message(name, err) + " (see the plant's log)")
+            if self.slave_state in (State.ERROR_HANDLING, State.ERROR_RESOLVED) and \
+                    state not in (State.ERROR_HANDLING, State.ERROR_RESOLVED):
+                raise HilError(self._error_message(name))
+            self._heartbeat()
         if self.slave_state != state:
             raise HilError(f"slave did not reach {state.name} after {name} (state "
                            f"{getattr(self.slave_state, 'name', self.slave_state)})")
         return None
+
+    def _busy_message(self):
+        """The slave refused STC_register: ask its state (INF_state) for the message."""
+        probe_seq = 0
+        self.link.send(dcp.encode(PduType.INF_state, seq=probe_seq, receiver=SLAVE_ID))
+        t_end = time.monotonic() + self.retry_s
+        st = None
+        while time.monotonic() < t_end and st is None:
+            pkt = self.link.recv(0.05)
+            if pkt is None:
+                continue
+            try:
+                pdu = dcp.decode(pkt[0])
+            except dcp.MalformedPdu:
+                continue
+            if pdu.type == PduType.RSP_state_ack:
+                st = pdu.state_id
+        what = State(st).name if st in State._value2member_map_ else "not ALIVE"
+        return (f"the slave at {self.plant[0]}:{self.plant[1]} is busy: it serves another "
+                f"master (state {what}); STC_register refused")
+
+    def _error_message(self, name):
+        """The slave went to ERROR_HANDLING/ERROR_RESOLVED: its error code (INF_error)."""
+        self.seq = (self.seq + 1) & 0xFFFF
+        self.link.send(dcp.encode(PduType.INF_error, seq=self.seq, receiver=SLAVE_ID))
+        t_end = time.monotonic() + self.retry_s * 2
+        code = None
+        while time.monotonic() < t_end and code is None:
+            pkt = self.link.recv(0.05)
+            if pkt is None:
+                continue
+            pdu = self._rx_control(pkt[0])
+            if pdu is not None and pdu.type == PduType.RSP_error_ack:
+                code = pdu.error
+        return (f"slave went to {getattr(self.slave_state, 'name', self.slave_state)} after "
+                f"{name}: error {dcp.error_name(code) if code is not None else '(no answer)'} "
+                f"(see the plant's log)")
 
     def _nack_message(self, name, err):
         ename = getattr(err, "name", err)
@@ -341,6 +426,11 @@ class HilMaster:
     def connect(self, descriptions):
         """Register with the first description whose uuid the slave accepts, and
         configure it; the slave ends in CONFIGURED with its initial outputs sent."""
+        # the first step's one-off costs here, before the session (the slave may monitor
+        # a heartbeat while we are busy)
+        y0 = self.exp.y0
+        from hydroservo.plant import fluid_force
+        self.side.warm_up((y0[0], y0[1], y0[2], y0[3], float(fluid_force(y0, self.exp.P))))
         last = None
         for desc in descriptions:
             try:
@@ -348,6 +438,7 @@ class HilMaster:
                              state_id=State.ALIVE, uuid=desc.uuid.bytes, op_mode=dcp.OpMode.SRT,
                              major=dcp.MAJOR_VERSION, minor=dcp.MINOR_VERSION)
                 self.desc = desc
+                self.seq_at_register = self.seq
                 break
             except HilError as exc:
                 last = exc
@@ -357,7 +448,14 @@ class HilMaster:
             raise HilError(f"{last}; tried {', '.join(d.name for d in descriptions)}")
         desc = self.desc
         self.log(f"registered with {desc.name} at {self.plant[0]}:{self.plant[1]}")
+        # INF_state as heartbeat: a quarter of the interval the slave declares, else every
+        # 0.25 s (a slave that does not monitor it just answers)
+        self.heartbeat_ns = int(min(desc.heartbeat or 1.0, 1.0) * 1e9 / 4)
+        self.last_heartbeat_ns = time.perf_counter_ns()
         st = State.CONFIGURATION
+        for data_id in (DATA_COMMAND, DATA_SENSORS):
+            self.request(PduType.CFG_scope, what=f"CFG_scope(data {data_id})", data_id=data_id,
+                         scope=dcp.Scope.Initialization_Run_NonRealTime)
         rate = round(1.0 / self.exp.Ts)
         self.request(PduType.CFG_time_res, numerator=1, denominator=int(rate))
         self.request(PduType.CFG_input, data_id=DATA_COMMAND, pos=0, target_vr=desc.var("u").vr,
@@ -388,6 +486,7 @@ class HilMaster:
         self.request(PduType.STC_initialize, State.INITIALIZED, state_id=State.CONFIGURED,
                      wait=max(self.timeout, 60.0))
         self.request(PduType.STC_send_outputs, State.CONFIGURED, state_id=State.INITIALIZED)
+        self.sent_before_run = 1   # the initial outputs (scope Initialization_Run), id 0
 
     def plant_parameters(self):
         from bench.fmi.master import plant_parameters
@@ -399,10 +498,10 @@ class HilMaster:
         exp, side, link, ch = self.exp, self.side, self.link, self.channel
         n = exp.n if n is None else int(n)
         Ts = exp.Ts
-        y0 = self.exp.y0
-        from hydroservo.plant import fluid_force
-        side.warm_up((y0[0], y0[1], y0[2], y0[3], float(fluid_force(y0, self.exp.P))))
         self.request(PduType.STC_run, State.SYNCHRONIZED, state_id=State.CONFIGURED, start_time=0)
+        # output samples sent before RUNNING (the initial outputs, or a slave that steps in
+        # SYNCHRONIZED) come before sample 0 of the run
+        base = max(self.sent_before_run, ch.highest + 1)
         self.seq = (self.seq + 1) & 0xFFFF
         run_pdu = dcp.encode(PduType.STC_run, seq=self.seq, receiver=SLAVE_ID,
                              state_id=State.SYNCHRONIZED, start_time=0)
@@ -438,12 +537,16 @@ class HilMaster:
             data = pkt[0]
             if len(data) == s_size and data[0] == 0xF0:
                 vals = s_unpack(data)
-                if vals[2] == DATA_SENSORS and vals[1] < 0x8000:
+                if vals[2] == DATA_SENSORS and self.slave_state != State.RUNNING:
+                    ch.accept(vals[1], vals[3:], clock(), 0)   # still before the run
+                    base = max(base, ch.highest + 1)
+                    continue
+                if vals[2] == DATA_SENSORS and ((vals[1] - base) & 0xFFFF) < 0x8000:
                     # the first sample (y_0, or a later one if y_0 was lost) fixes the phase
                     r = clock()
-                    ch.accept(vals[1], vals[3:], r, 0)
+                    ch.accept(vals[1], vals[3:], r, base)
                     y = vals[3:]
-                    pacer.start(r - vals[1] * pacer.period_ns)
+                    pacer.start(r - ((vals[1] - base) & 0xFFFF) * pacer.period_ns)
                     continue
             pdu = self._rx_control(data)
             if pdu is not None and pdu.type == PduType.RSP_ack and pdu.resp_seq == self.seq:
@@ -451,6 +554,7 @@ class HilMaster:
             elif pdu is not None and pdu.type == PduType.RSP_nack and pdu.resp_seq == self.seq:
                 raise HilError(self._nack_message("STC_run", Error(pdu.error)))
         timing.wall_start_ns = pacer.t0_ns
+        self.y_base = base = ch.highest - ((ch.highest - base) & 0xFFFF)
         last_rx = clock()
         block_min = None
         ended = None
@@ -459,7 +563,7 @@ class HilMaster:
                 now, late = pacer.wait(k)
                 deadline = pacer.deadline(k)
                 c_wait_end = deadline + window_ns
-                while ch.highest < k:
+                while ch.highest < k + base:
                     rest = c_wait_end - clock()
                     if rest <= 0:
                         break
@@ -473,9 +577,9 @@ class HilMaster:
                             r = clock()
                             last_rx = r
                             before = ch.highest
-                            ch.accept(vals[1], vals[3:], r, k)
+                            ch.accept(vals[1], vals[3:], r, k + base)
                             if ch.highest > before:
-                                cand = r - ch.highest * period
+                                cand = r - (ch.highest - base) * period
                                 if cand < pacer.t0_ns:
                                     pacer.t0_ns = cand
                                 block_min = cand if block_min is None else min(block_min, cand)
@@ -500,7 +604,7 @@ class HilMaster:
                     ended = (f"plant at {plant[0]}:{plant[1]} silent for {self.timeout:g} s: "
                              f"run ended at t = {k * Ts:.3f} s")
                     break
-                if ch.highest == k:
+                if ch.highest == k + base:
                     ch.counts["fresh"] += 1
                 else:
                     ch.counts["held"] += 1
@@ -508,9 +612,11 @@ class HilMaster:
                 row = rec[k]
                 t = k * Ts
                 u = side.compute(k, t, y, row)
-                row[-1] = k - ch.highest
+                row[-1] = k + base - ch.highest
                 if mute_k is None or k < mute_k:
                     link.send_data(cmd.pack(k, (u,)), k)
+                if self.heartbeat_ns:
+                    self._heartbeat()
                 side.advance(t)
                 end = clock()
                 timing.add(late, end - c1, end - now, end > deadline + period)
@@ -644,7 +750,7 @@ def replay_offline(rec, applied, exp=None, fmu_dir=None, plant_fmu="HydraulicPla
     With no miss it is :func:`bench.fmi.master.run_fmus`; with misses it must
     still give the HIL run's numbers exactly.  Returns an array like the
     record's data (without y_age)."""
-    from bench.fmi.master import experiment, fmu_path, plant_parameters
+    from bench.fmi.master import fmu_path, plant_parameters
     from bench.hil.plant_slave import FmuPlantModel
     if exp is None:
         raise ValueError("replay_offline needs the experiment (bench.fmi.master.experiment)")

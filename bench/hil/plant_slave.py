@@ -1,64 +1,91 @@
 """The plant side of the HIL loop: a DCP slave stepping an FMU in real time.
 
 ``python -m bench hil plant --bind HOST:PORT`` serves HydraulicPlant.fmu
-(``rig``: HydraulicRig.fmu) through fmpy as a DCP 1.0 slave in soft real
-time (the DCP subset: :mod:`bench.hil.dcp`).
+(``rig``: HydraulicRig.fmu, its unmodelled effects set with ``--effects``
+as for ``bench record``) through fmpy as a DCP 1.0 slave in soft real time.
+The protocol side (states, checks, error codes, sequence counters) is
+:class:`bench.hil.dcp.SlaveProtocol`, which answers every PDU as DCPLib's
+slave does; this module adds the model, the socket, the paced loop and the
+bench's safety rules:
 
-HIL timing convention (the same sampled-data convention as the offline
-master, docs/INTERFACES.md): the slave runs its own 500 Hz clock,
-``deadline_k = t0 + k*Ts`` from the moment it enters RUNNING.  At
-deadline k it sends its outputs y_k (the state at t_k) as DAT_input_output
-with sequence id k, then waits for the command u_k (the master's
-DAT_input_output with sequence id k) until the *command deadline*
+- **One master.**  The address that registered is the master; control and
+  data PDUs are taken only from it and from the addresses its CFG_*
+  network information names (the targets of the outputs).  A second
+  master's STC_register is refused (RSP_nack
+  PROTOCOL_ERROR_PDU_NOT_ALLOWED_IN_THIS_STATE: the slave is busy) and its
+  INF_state answered; anything else from another sender is dropped,
+  counted and logged with the sender's address.
+- **Any layout the master configures** (CFG_input / CFG_output, any data
+  ids and positions, any source type DCPLib's ``castAllowed`` converts),
+  with the scopes of CFG_scope: the initialization-scope outputs are sent by
+  STC_send_outputs, the run-scope ones at every step.  Each output data id
+  has its own DAT sequence counter, from 0, never restarted within a
+  configuration (a CFG_clear, STC_reset or STC_deregister clears it).
+- **Heartbeat as declared.**  ``--heartbeat S`` declares
+  ``canMonitorHeartbeat`` with a maximum interval of S seconds: without an
+  INF_state for S seconds the slave goes to ERROR_HANDLING (fail-safe
+  u = 0, error code PROTOCOL_ERROR_HEARTBEAT_MISSED for INF_error) and
+  ERROR_RESOLVED, announced by NTF_state_changed, and waits there for
+  STC_reset or STC_deregister.  Without it (the default) the master's
+  silence changes no state, as DCP requires of a slave that does not
+  monitor heartbeats; in RUNNING the watchdog still closes the valve.  A
+  session left in ERROR_RESOLVED by a master that never comes back is
+  released to ALIVE after ``--release`` seconds (announced, logged), so the
+  slave can serve the next master.
+
+HIL timing convention (the sampled-data convention of docs/INTERFACES.md):
+the slave runs its own 500 Hz clock from the moment it enters RUNNING,
+``deadline_k = t0 + k*Ts``.  At deadline k it sends y_k (the state at t_k),
+then waits for the master's command until the *command deadline*
 ``deadline_k + window`` (default 0.8*Ts), then steps the FMU
-``doStep(t_k, Ts)`` with u_k held.  So when u_k arrives in time, the run is
-the offline co-simulation sample by sample (the FMU integrates [t_k,
-t_k+1) in wall time [deadline_k + latency, deadline_k+1), as a rig's model
-must).  When u_k is late, lost or malformed, the plant steps with the last
-command it has (zero-order hold continues; counted).  When no fresh command
-has come for ``watchdog`` seconds, the fail-safe u = 0 (valve closed)
-is applied until commands resume (reported).  When nothing at all has come
-from the master for ``timeout`` seconds, the master is taken as gone: the
-run ends (ERROR_HANDLING -> ERROR_RESOLVED) with a message, the session is
-closed.
-
-Budget of one 2 ms period (defaults): y_k out at deadline_k; the master
-waits for it until its own deadline_k + 0.5*Ts (its deadlines are
-phase-locked to the arrival of y_k), computes (p99 ~0.3 ms) and sends u_k;
-the plant takes u_k until deadline_k + 0.8*Ts and steps (p99 ~0.2 ms),
-done before deadline_k+1.  The offline equivalent is the co-simulation of
-bench.fmi.master.run_fmus (same FMUs, same order); a HIL run in which no
-sample missed its window gives its numbers exactly.  A missed window is a
-one-sample delay of that u (or y): the nonlinear force loop is sensitive to
-it (kF*Ts = 0.3), so pressures move by tens of kPa per missed sample.
+``doStep(t_k, Ts)`` with the newest command held.  The command for step k is
+the one whose sequence id is ``k + offset``, the offset fixed by the first
+command of the run (a master answering each y_k with one command, as DCPLib
+masters and the bench's do, has a constant offset); a command with a newer
+id ends the wait as well, an older one is taken as the latest value but
+counted late, so a far-ahead or restarted sequence id costs at most one
+step's wait and the socket is read at every step whatever the ids.  When
+no fresh command has come for ``watchdog`` seconds, the fail-safe u = 0
+(valve closed) is applied until commands resume (reported).
 
 Counters of the command channel (received, fresh, duplicates, reordered,
-late, lost, malformed, held steps, watchdog trips, fail-safe steps) and the
-timing statistics are printed at the end of every session and written as
-JSON with ``--report FILE``.
+late, lost, malformed, held steps, watchdog trips, fail-safe steps,
+datagrams from other senders) and the timing statistics are printed at the
+end of every session and written as JSON with ``--report FILE``; datagrams
+read while no master is registered are counted apart, not in a session.
 """
-from array import array
 import json
 import math
 import struct
 import sys
 import time
+from array import array
 from pathlib import Path
 
 import numpy as np
-
 from hydroservo.errors import BenchError
 
 from bench.hil import dcp
 from bench.hil.dcp import Error, PduType, State
 from bench.hil.realtime import Pacer, Timing, format_summary, quiet_gc
 
-#: The slave's DCP id given at register is the master's choice; this is ours before.
+__all__ = ["DEFAULT_WINDOW", "DEFAULT_RELEASE", "FmuPlantModel", "CorePlantModel",
+           "open_plant_model", "InputChannel", "DcpPlantSlave", "write_reports"]
+
+#: Fraction of Ts the slave waits for the command of a step.
 DEFAULT_WINDOW = 0.8
+#: Seconds a session left in ERROR_RESOLVED waits for STC_reset/deregister.
+DEFAULT_RELEASE = 30.0
+#: Datagrams read at most per period (a flood cannot stall the pacing).
+MAX_READS_PER_STEP = 64
 
 
 def log_stderr(msg):
     print(f"[hil plant] {msg}", file=sys.stderr, flush=True)
+
+
+def _addr(addr):
+    return f"{addr[0]}:{addr[1]}" if addr else "?"
 
 
 # --- the model behind the slave --------------------------------------------------
@@ -75,8 +102,8 @@ class FmuPlantModel:
         _, self.md = load_fmu(self.path)
         self.unit = None
 
-    def description(self, rate, host, port):
-        return dcp.description_from_model(self.md, rate, host, port)
+    def description(self, rate, host, port, heartbeat=None):
+        return dcp.description_from_model(self.md, rate, host, port, heartbeat)
 
     def instantiate(self, parameters):
         """Instantiate and set ``parameters`` ({name: value})."""
@@ -158,7 +185,7 @@ class CorePlantModel:
         self.params["p_floor"] = EFFECTS_OFF["p_floor"]
         self.plant = None
 
-    def description(self, rate, host, port):
+    def description(self, rate, host, port, heartbeat=None):
         variables = [dcp.SlaveVariable("u", 0, "input", dcp.DataType.float64, "1", 0.0)]
         units = {"x": "m", "v": "m/s", "p1": "Pa", "p2": "Pa", "F": "N"}
         for i, n in enumerate(self.OUTPUTS):
@@ -169,16 +196,16 @@ class CorePlantModel:
         import uuid
         return dcp.SlaveDescription(f"{self.name}(core)", uuid.uuid5(uuid.NAMESPACE_URL,
                                     f"hydroservo-core:{self.name}"), variables, 1,
-                                    int(round(rate)), host, port)
+                                    int(round(rate)), host, port, heartbeat, [port])
 
     def instantiate(self, parameters):
         self.params.update(parameters or {})
 
     def initialize(self, Ts, stop_time=None):
+        from hydroservo.fmu_support import PLANT_RIG_KEYS
         from hydroservo.parameters import PLANT_INDEX
         from hydroservo.plant import Plant
         from hydroservo.rig import nominal_rig
-        from hydroservo.fmu_support import PLANT_RIG_KEYS
         rig = nominal_rig().with_values(**{k: self.params[k] for k in PLANT_RIG_KEYS})
         P = rig.plant_vector()
         P[PLANT_INDEX["dp_lam"]] = self.params["dp_lam"]
@@ -199,7 +226,7 @@ class CorePlantModel:
         self.plant.state = state
 
     def set_inputs(self, values):
-        self.u = float(values[0])
+        self.u = float(values[0]) if len(values) else 0.0
 
     def step(self, t, h):
         self.plant.step(self.u)
@@ -212,11 +239,13 @@ class CorePlantModel:
         self.plant = None
 
 
-def open_plant_model(kind="plant", fmu_dir=None, backend="fmu", log=log_stderr):
+def open_plant_model(kind="plant", fmu_dir=None, backend="fmu", log=log_stderr, effects=None):
     """The model a slave serves: ``plant`` = HydraulicPlant.fmu, ``rig`` =
     HydraulicRig.fmu (HydraulicPlant.fmu with a message while the rig FMU
-    is not built)."""
+    is not built; with ``effects`` the rig FMU is required)."""
     if backend == "core":
+        if effects:
+            raise BenchError("hil: --effects needs the HydraulicRig FMU (--backend fmu)")
         return CorePlantModel()
     from bench.fmi.master import DEFAULT_FMU_DIR
     d = Path(fmu_dir) if fmu_dir else DEFAULT_FMU_DIR
@@ -224,6 +253,9 @@ def open_plant_model(kind="plant", fmu_dir=None, backend="fmu", log=log_stderr):
     if kind == "rig":
         if (d / "HydraulicRig.fmu").is_file():
             name = "HydraulicRig"
+        elif effects:
+            raise BenchError(f"{d / 'HydraulicRig.fmu'}: FMU not found; the rig effects need it "
+                             f"(build the FMUs with `python build_fmus.py`)")
         else:
             log(f"{d / 'HydraulicRig.fmu'} is not built yet: serving the nominal plant "
                 f"HydraulicPlant.fmu instead (no rig effects)")
@@ -231,7 +263,53 @@ def open_plant_model(kind="plant", fmu_dir=None, backend="fmu", log=log_stderr):
     if not path.is_file():
         raise BenchError(f"{path}: FMU not found (build the FMUs with `python build_fmus.py`, "
                          f"or pass --fmu-dir)")
-    return FmuPlantModel(name, path)
+    model = FmuPlantModel(name, path)
+    model.effects = effects_parameters(effects, model) if effects else {}
+    return model
+
+
+def effects_parameters(effects, model):
+    """The rig FMU's parameters that switch on ``effects``
+    (:func:`bench.emulator.parse_effects`): the effect slots of the plant
+    vector, the rig values the effects change (e.g. parameter_error on the
+    valve coefficients) and the measurement delay, as a function of the rig
+    values the master sets: {name: callable(rig values) -> value}.  Effects
+    the rig FMU has no parameter for are refused here, before serving."""
+    names = {v.name for v in model.md.modelVariables if v.causality == "parameter"}
+    if "pressure_offset" in effects:
+        raise BenchError("hil rig --effects: pressure_offset is a transducer offset the "
+                         "HydraulicRig FMU does not model")
+    if "sensor_delay" in effects and "delay" not in names:
+        raise BenchError("hil rig --effects: sensor_delay needs the rig FMU's 'delay' parameter")
+    return dict(effects)
+
+
+def apply_rig_effects(effects, parameters, model):
+    """The rig FMU parameters of ``parameters`` (what the master set) with
+    ``effects`` switched on, computed as bench.emulator does for `bench record`."""
+    from hydroservo.fmu_support import PLANT_RIG_KEYS
+    from hydroservo.parameters import EFFECT_KEYS, PLANT_INDEX
+    from hydroservo.rig import nominal_rig
+
+    from bench.emulator import apply_effects
+    starts = {v.name: v.start for v in model.md.modelVariables if v.causality == "parameter"}
+    rig_values = {}
+    for k in PLANT_RIG_KEYS:
+        value = parameters.get(k, starts.get(k))
+        if value is not None:
+            rig_values[k] = float(value)
+    rig = nominal_rig().with_values(**rig_values)
+    P, delay = apply_effects(rig.plant_vector(), effects)
+    out = dict(parameters)
+    for k in PLANT_RIG_KEYS:
+        if k in PLANT_INDEX and k in starts:
+            out[k] = float(P[PLANT_INDEX[k]])
+    for k in EFFECT_KEYS:
+        if k in starts:
+            out[k] = float(P[PLANT_INDEX[k]])
+    if delay:
+        out["delay"] = int(delay)
+    return out
 
 
 # --- the command channel ---------------------------------------------------------------
@@ -242,55 +320,61 @@ class InputChannel:
     Sequence ids are u16; they are unwrapped against the highest one seen.
     Classification of a well-formed PDU: already seen -> duplicate (dropped);
     older than the highest seen -> reordered (dropped: a newer value is
-    there); newer than all -> taken as the latest value, and counted late
-    when it is older than the sample it arrives for.  Lost = ids below the
-    highest (and above the lowest) that never arrived (known at the end).
+    there), but three such in a row mean the sender restarted or jumped
+    back: its id is taken as the newest (``resyncs``); newer than all ->
+    taken as the latest value, and counted late when it is older than the
+    sample it arrives for.  Lost = ids below the highest (and above the
+    lowest) that never arrived (known at the end).
     """
+
+    RESYNC_AFTER = 3
 
     def __init__(self):
         self.highest = -1
         self.lowest = None
         self.value = None
-        self.seen = bytearray(4096)
+        self.seen = set()
         self.counts = {"received": 0, "fresh": 0, "duplicates": 0, "reordered": 0, "late": 0,
-                       "held": 0, "malformed": 0}
+                       "held": 0, "malformed": 0, "resyncs": 0}
         self.last_new_ns = None
+        self.n_new = 0
+        self._stale_run = 0
 
     def _unwrap(self, seq):
-        if self.highest < 0:
+        if self.highest < 0 and self.lowest is None:
             return seq
         h = self.highest
         return h + ((seq - h + 0x8000) & 0xFFFF) - 0x8000
 
     def accept(self, seq, values, now_ns, current):
-        """Take a PDU with ``seq``; ``current`` is the sample being waited for."""
+        """Take a PDU with ``seq``; ``current`` is the index being waited for."""
         self.counts["received"] += 1
         idx = self._unwrap(seq)
-        if idx < 0:
-            self.counts["reordered"] += 1
-            return
-        while idx >= len(self.seen):
-            self.seen.extend(bytearray(len(self.seen)))
-        if self.seen[idx]:
+        if idx in self.seen:
             self.counts["duplicates"] += 1
             return
-        self.seen[idx] = 1
+        self.seen.add(idx)
         if self.lowest is None or idx < self.lowest:
             self.lowest = idx
         if idx < self.highest:
-            self.counts["reordered"] += 1
-            return
+            self._stale_run += 1
+            if self._stale_run < self.RESYNC_AFTER:
+                self.counts["reordered"] += 1
+                return
+            self.counts["resyncs"] += 1
+        self._stale_run = 0
         self.highest = idx
         self.value = values
         self.last_new_ns = now_ns
+        self.n_new += 1
         if idx < current:
             self.counts["late"] += 1
 
     def lost(self):
-        if self.highest < 0:
+        if self.highest < 0 or self.lowest is None:
             return 0
-        lo = self.lowest
-        return (self.highest + 1 - lo) - sum(self.seen[lo:self.highest + 1])
+        lo, hi = self.lowest, self.highest
+        return (hi + 1 - lo) - sum(1 for s in self.seen if lo <= s <= hi)
 
     def report(self):
         out = dict(self.counts)
@@ -299,342 +383,410 @@ class InputChannel:
         return out
 
 
-# --- the slave ---------------------------------------------------------------------------
+class _InputCodec:
+    """Decoder of one configured input data id: payload -> values in the
+    variables' types, and where they go in the model's input vector."""
+
+    def __init__(self, data_id, positions, vars_by_vr, index):
+        self.data_id = data_id
+        self.vrs = [positions[p][0] for p in range(len(positions))]
+        self.sources = [positions[p][1] for p in range(len(positions))]
+        self.struct = struct.Struct("<BHH" + "".join(dcp.TYPE_CODES[s] for s in self.sources))
+        self.size = self.struct.size
+        self.targets = [index[vars_by_vr[vr].name] for vr in self.vrs]
+        self.channel = InputChannel()
+
+    def values(self, data):
+        """(seq, values as floats) of a datagram of the right size, or None if not finite."""
+        vals = self.struct.unpack(data)
+        out = tuple(float(x) for x in vals[3:])
+        if not all(map(math.isfinite, out)):
+            return vals[1], None
+        return vals[1], out
+
+
+class _OutputCodec:
+    def __init__(self, data_id, positions, vars_by_vr, index):
+        self.data_id = data_id
+        vrs = [positions[p] for p in range(len(positions))]
+        self.dtypes = [vars_by_vr[vr].dtype for vr in vrs]
+        self.idx = [index[vars_by_vr[vr].name] for vr in vrs]
+        self.struct = struct.Struct("<BHH" + "".join(dcp.TYPE_CODES[d] for d in self.dtypes))
+        self.ints = [d not in (dcp.DataType.float32, dcp.DataType.float64) for d in self.dtypes]
+        self.seq = 0
+
+    def pack(self, y):
+        vals = [y[i] for i in self.idx]
+        if any(self.ints):
+            vals = [int(round(v)) if i else v for v, i in zip(vals, self.ints)]
+        data = self.struct.pack(0xF0, self.seq & 0xFFFF, self.data_id, *vals)
+        self.seq += 1
+        return data
+
 
 class PeerGone(Exception):
     pass
 
 
+# --- the slave ---------------------------------------------------------------------------
+
 class DcpPlantSlave:
     """A DCP slave serving one plant model over one UDP socket (not the FMU class
-    hydroservo.fmu_support.PlantSlave: this one serves such an FMU over DCP)."""
+    hydroservo.fmu_support.PlantSlave: this one serves such an FMU over DCP).
 
-    def __init__(self, model, bind=("127.0.0.1", 0), rate=500.0, timeout=2.0, watchdog=0.05,
-                 window=DEFAULT_WINDOW, faults=None, log=log_stderr, spin_ns=None,
-                 describe=None, report_path=None, record_steps=False):
+    Parameters
+    ----------
+    model
+        The model (:class:`FmuPlantModel`, :class:`CorePlantModel`).
+    bind
+        (host, port) of the slave's socket (control and data).
+    rate
+        Sample rate, Hz (the fixed time resolution is 1/rate).
+    heartbeat
+        Seconds without INF_state after which the slave goes to
+        ERROR_HANDLING (declared in its description); None: not monitored.
+    release
+        Seconds a session waits in ERROR_RESOLVED for STC_reset or
+        STC_deregister before the slave goes back to ALIVE by itself.
+    watchdog
+        Seconds without a fresh command before the fail-safe u = 0.
+    window
+        Fraction of Ts to wait for a step's command.
+    """
+
+    def __init__(self, model, bind=("127.0.0.1", 0), rate=500.0, heartbeat=None,
+                 release=DEFAULT_RELEASE, watchdog=0.05, window=DEFAULT_WINDOW, faults=None,
+                 log=log_stderr, spin_ns=None, describe=None, report_path=None,
+                 record_steps=False):
+        for name, value, lo in (("watchdog", watchdog, 0.0), ("release", release, 0.0)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > lo):
+                raise BenchError(f"hil: --{name} {value!r}: must be a positive number of seconds")
+        if heartbeat is not None and not (math.isfinite(heartbeat) and heartbeat > 0):
+            raise BenchError(f"hil: --heartbeat {heartbeat!r}: must be a positive number of seconds")
+        if not (math.isfinite(window) and 0.0 < window <= 1.0):
+            raise BenchError(f"hil: --window {window!r}: must be a fraction of Ts in (0, 1]")
         self.model = model
         self.record_steps = record_steps
         self.report_path = report_path
         self.link = dcp.Link(bind, faults=faults)
         self.addr = self.link.addr
-        self.desc = model.description(rate, self.addr[0], self.addr[1])
+        self.desc = model.description(rate, self.addr[0], self.addr[1], heartbeat)
         if describe:
             Path(describe).write_text(dcp.slave_description_xml(self.desc), encoding="utf-8")
         self.vars = self.desc.by_vr()
-        self.timeout = float(timeout)
+        self.heartbeat = heartbeat
+        self.release = float(release)
         self.watchdog = float(watchdog)
         self.window = float(window)
         self.log = log
         self.spin_ns = spin_ns
         self.reports = []
+        self.proto = dcp.SlaveProtocol(self.desc)
+        self.unattached = 0   # datagrams read while no master is registered
         self._reset_session()
 
     # -- session state
     def _reset_session(self):
-        self.state = State.ALIVE
-        self.dcp_id = None
+        self.proto.state = State.ALIVE
+        self.proto.dcp_id = 0
+        self.proto.clear()
         self.master = None
-        self.last_seq = None
-        self.last_response = []
-        self.numerator, self.denominator = self.desc.numerator, self.desc.denominator
-        self.inputs = {}      # data_id -> {pos: (vr, source type)}
-        self.outputs = {}     # data_id -> {pos: vr}
-        self.steps = {}
-        self.targets = {}     # data_id -> (host, port)
-        self.parameters = {}  # name -> value
-        self.u_hold = None
+        self.peers = set()
+        self.u_hold = {}
         self.rejected = 0
-        self.malformed_control = 0
-        self.failsafe = False
+        self.foreign = 0
+        self.malformed = 0
+        self.nacks = 0
         self.events = []
-        self.channel = InputChannel()
+        self.codecs_in = {}
+        self.codecs_out = {}
         self.timing = None
-        self.last_rx_ns = time.perf_counter_ns()
+        self.steps_run = 0
+        self.failsafe = False
+        self.failsafe_steps = 0
+        self.watchdog_trips = 0
+        self.applied = array("l")
+        self._log_counts = {}
+        now = time.perf_counter_ns()
+        self.last_rx_ns = now
+        self.last_state_request_ns = now
+
+    @property
+    def state(self):
+        return self.proto.state
+
+    @property
+    def Ts(self):
+        return self.proto.numerator / self.proto.denominator
+
+    def _limited_log(self, key, msg):
+        n = self._log_counts.get(key, 0) + 1
+        self._log_counts[key] = n
+        if n <= 5 or n % 100 == 0:
+            self.log(f"{msg} ({n} so far)")
 
     # -- responses
-    def _send(self, data):
-        self.link.send(data, self.master)
-
-    def _ack(self, seq):
-        return dcp.encode(PduType.RSP_ack, resp_seq=seq, sender=self.dcp_id or 0)
-
-    def _nack(self, seq, error, exp_seq=None):
-        exp = (self.last_seq + 1) & 0xFFFF if exp_seq is None and self.last_seq is not None \
-            else (exp_seq or 0)
-        return dcp.encode(PduType.RSP_nack, resp_seq=seq, sender=self.dcp_id or 0,
-                          exp_seq=exp, error=error)
+    def _send(self, data, addr=None):
+        self.link.send(data, addr or self.master)
 
     def _ntf(self, state):
-        return dcp.encode(PduType.NTF_state_changed, sender=self.dcp_id or 0, state_id=state)
+        self.proto.state = state
+        self._send(dcp.encode(PduType.NTF_state_changed, sender=self.proto.dcp_id, state_id=state))
 
-    def _enter(self, state, out):
-        self.state = state
-        out.append(self._ntf(state))
+    def _error(self, code, msg):
+        """The error path: ERROR_HANDLING (fail-safe) -> ERROR_RESOLVED, announced."""
+        self.proto.error_code = code
+        self.events.append(msg)
+        self.log(msg)
+        self._ntf(State.ERROR_HANDLING)
+        try:
+            if self.model_ready:
+                self.model.set_inputs(np.zeros(len(self.in_names)))
+        except Exception:  # the model may be what failed
+            pass
+        self._ntf(State.ERROR_RESOLVED)
+        self.error_since = time.monotonic()
 
-    # -- control PDUs
-    def handle(self, data, addr):
-        """Handle one datagram outside the paced loop's DAT fast path."""
+    model_ready = False
+    in_names = ()
+    error_since = 0.0
+
+    # -- datagrams
+    def handle(self, data, addr, current=-1):
+        """Handle one datagram (any PDU, any sender) outside the loop's fast path."""
         now = time.perf_counter_ns()
         try:
             pdu = dcp.decode(data)
         except dcp.MalformedPdu as exc:
-            self._malformed(exc, addr)
+            if self.state != State.ALIVE and addr not in self.peers:
+                self.foreign += 1
+                self._limited_log("foreign", f"datagram from {_addr(addr)} dropped: not the "
+                                  f"master ({_addr(self.master)})")
+                return
+            if self.state == State.ALIVE:
+                self.unattached += 1
+            if exc.header is not None:
+                v = self.proto.check_malformed(exc.header)
+                self._answer(v, exc.header[1], addr, str(exc))
+                return
+            self.malformed += 1
+            self._limited_log("malformed", f"malformed datagram from {_addr(addr)} dropped ({exc})")
+            return
+        if self.state != State.ALIVE and addr not in self.peers:
+            self._foreign(pdu, addr)
             return
         if pdu.type == PduType.DAT_input_output:
-            self._data(pdu.seq, pdu.data_id, pdu.payload, now)
+            if self.state == State.ALIVE:
+                self.unattached += 1
+                return
+            self._data(pdu, addr, now, current)
             return
-        if "receiver" not in pdu.fields:  # a response/notification PDU sent to a slave
-            self.rejected += 1
-            return
-        if self.state != State.ALIVE and addr != self.master:
-            self.rejected += 1
-            self.log(f"control PDU {pdu.type.name} from {addr[0]}:{addr[1]} ignored "
-                     f"(registered master is {self.master[0]}:{self.master[1]})")
-            return
-        if self.state != State.ALIVE and pdu.receiver != self.dcp_id:
-            self.rejected += 1
-            return
+        if self.state == State.ALIVE and pdu.type != PduType.STC_register:
+            self.unattached += 1
         self.last_rx_ns = now
-        if pdu.type == PduType.INF_state:
-            self.link.send(dcp.encode(PduType.RSP_state_ack, resp_seq=pdu.seq,
-                                      sender=self.dcp_id or pdu.receiver, state_id=self.state), addr)
+        v = self.proto.check(pdu)
+        if v.action == "info":
+            if pdu.type == PduType.INF_state:
+                self.last_state_request_ns = now
+                self._send(dcp.encode(PduType.RSP_state_ack, resp_seq=pdu.seq, sender=v.sender,
+                                      state_id=self.state), addr)
+            else:
+                self._send(dcp.encode(PduType.RSP_error_ack, resp_seq=pdu.seq, sender=v.sender,
+                                      error=self.proto.error_code), addr)
             return
-        if self.state != State.ALIVE:
-            if pdu.seq == self.last_seq:  # retransmission: answer again
-                for r in self.last_response:
-                    self._send(r)
-                return
-            if pdu.seq != (self.last_seq + 1) & 0xFFFF:
-                self._send(self._nack(pdu.seq, Error.INVALID_SEQUENCE_ID))
-                return
-        self._early = []
-        out = self._control(pdu, addr)
-        if self.state != State.ALIVE or pdu.type == PduType.STC_deregister:
-            self.last_seq = pdu.seq
-            self.last_response = self._early + out
-        for r in out:
-            self.link.send(r, addr)
-        self.last_rx_ns = time.perf_counter_ns()  # silence counts from the end of our work
+        if v.action == "ack" and pdu.type == PduType.STC_register:
+            self._registered(pdu, addr)
+        self._answer(v, pdu.seq, addr, pdu.type.name)
+        if v.action == "ack":
+            self._act(pdu)
+            # silence counts from the end of our work (nothing was read meanwhile)
+            self.last_rx_ns = self.last_state_request_ns = time.perf_counter_ns()
 
-    def _malformed(self, exc, addr):
-        self.channel.counts["malformed"] += 1
-        n = self.channel.counts["malformed"]
-        if n <= 5 or n % 100 == 0:
-            self.log(f"malformed datagram from {addr[0]}:{addr[1]} dropped ({exc}); "
-                     f"{n} so far")
+    def _answer(self, v, seq, addr, what):
+        if v.action == "drop":
+            self.rejected += 1
+            self._limited_log("drop", f"{what} from {_addr(addr)} dropped: {v.reason}")
+        elif v.action == "ack":
+            self._send(dcp.encode(PduType.RSP_ack, resp_seq=seq, sender=v.sender), addr)
+        elif v.action == "nack":
+            if self.state != State.ALIVE:
+                self.nacks += 1
+            self._send(dcp.encode(PduType.RSP_nack, resp_seq=seq, sender=v.sender,
+                                  exp_seq=v.exp_seq, error=v.error), addr)
+            self.log(f"{what} seq {seq} from {_addr(addr)} refused: {v.error.name}"
+                     + (f" ({v.reason})" if v.reason else ""))
 
-    def _control(self, pdu, addr):
-        if pdu.fields.get("unsupported"):
-            return [self._nack(pdu.seq, Error.NOT_SUPPORTED_PDU)]
-        nxt, err = dcp.check_transition(self.state, pdu)
-        if err != Error.NONE:
-            return [self._nack(pdu.seq, err)]
-        t = pdu.type
+    def _foreign(self, pdu, addr):
+        """A PDU from an address that is not the registered master's."""
+        self.foreign += 1
+        if pdu.type == PduType.STC_register:
+            self.log(f"STC_register from {_addr(addr)} refused: busy, serving the master "
+                     f"{_addr(self.master)} (state {self.state.name})")
+            self._send(dcp.encode(PduType.RSP_nack, resp_seq=pdu.seq, sender=pdu.receiver,
+                                  exp_seq=(pdu.seq + 1) & 0xFFFF,
+                                  error=Error.PROTOCOL_ERROR_PDU_NOT_ALLOWED_IN_THIS_STATE), addr)
+        elif pdu.type == PduType.INF_state:
+            self._send(dcp.encode(PduType.RSP_state_ack, resp_seq=pdu.seq,
+                                  sender=self.proto.dcp_id, state_id=self.state), addr)
+        else:
+            self._limited_log("foreign", f"{pdu.type.name} from {_addr(addr)} ignored: not the "
+                              f"master ({_addr(self.master)})")
+
+    def _registered(self, pdu, addr):
+        before = self.unattached
+        self._reset_session()
+        self.unattached_before = before
+        self.unattached = 0
+        self.proto.registered(pdu)
+        self.master = addr
+        self.peers = {addr}
+        self.log(f"registered by master {_addr(addr)} (DCP id {pdu.receiver})")
+
+    # -- transitions (after the RSP_ack)
+    def _act(self, pdu):
+        t, proto = pdu.type, self.proto
+        if t == PduType.STC_register:
+            self._ntf(State.CONFIGURATION)
+            return
+        if t.name.startswith("CFG_"):
+            proto.apply(pdu)
+            if t == PduType.CFG_target_network_information:
+                self.peers.add((dcp.u32_to_ip(pdu.ip), pdu.port))
+            elif t == PduType.CFG_clear:
+                self.peers = {self.master}
+            return
         try:
-            if t == PduType.STC_register:
-                if pdu.uuid != self.desc.uuid.bytes:
-                    return [dcp.encode(PduType.RSP_nack, resp_seq=pdu.seq, sender=pdu.receiver,
-                                       exp_seq=0, error=Error.INVALID_UUID)]
-                if pdu.op_mode != dcp.OpMode.SRT:
-                    return [dcp.encode(PduType.RSP_nack, resp_seq=pdu.seq, sender=pdu.receiver,
-                                       exp_seq=0, error=Error.INVALID_OP_MODE)]
-                if pdu.major != dcp.MAJOR_VERSION:
-                    return [dcp.encode(PduType.RSP_nack, resp_seq=pdu.seq, sender=pdu.receiver,
-                                       exp_seq=0, error=Error.INVALID_MAJOR_VERSION)]
-                self.dcp_id = pdu.receiver
-                self.master = addr
-                self.last_seq = pdu.seq
-                self.log(f"registered by master {addr[0]}:{addr[1]} (DCP id {self.dcp_id})")
-                out = [self._ack(pdu.seq)]
-                self._enter(State.CONFIGURATION, out)
-                return out
-            if t in dcp.TRANSITIONS and dcp.TRANSITIONS[t][self.state] is None:
-                return self._configure_pdu(pdu)
-            out = [self._ack(pdu.seq)]
             if t == PduType.STC_deregister:
-                self._enter(State.ALIVE, out)
+                self._ntf(State.ALIVE)
+                proto.apply(pdu)
                 self.log("deregistered")
-                return out
-            if t == PduType.STC_reset:
-                self._clear_config()
-                self._enter(State.CONFIGURATION, out)
-                return out
-            if t == PduType.STC_prepare:
-                self._enter(State.PREPARING, out)
-                err = self._check_config()
-                if err != Error.NONE:
-                    out[0] = self._nack(pdu.seq, err)
-                    out.pop()
-                    self.state = State.CONFIGURATION
-                    return out
-                self._enter(State.PREPARED, out)
-                return out
-            if t in (PduType.STC_configure, PduType.STC_initialize):
-                # ack and announce the intermediate state first: the work may take a while
-                self._enter(State.CONFIGURING if t == PduType.STC_configure
-                            else State.INITIALIZING, out)
-                self.last_seq = pdu.seq
-                for r in out:
-                    self.link.send(r, addr)
-                self._early = out
-                out = []
-            if t == PduType.STC_configure:
-                self.model.instantiate(self.parameters)
-                self._setup_io()
-                self._enter(State.CONFIGURED, out)
-                return out
-            if t == PduType.STC_initialize:
+            elif t == PduType.STC_reset:
+                proto.apply(pdu)
+                self._close_model()
+                self.peers = {self.master}
+                self._ntf(State.CONFIGURATION)
+            elif t == PduType.STC_prepare:
+                self._ntf(State.PREPARING)
+                self._ntf(State.PREPARED)
+            elif t == PduType.STC_configure:
+                self._ntf(State.CONFIGURING)
+                self._configure()
+                if self.state == State.CONFIGURING:
+                    self._ntf(State.CONFIGURED)
+            elif t == PduType.STC_initialize:
+                self._ntf(State.INITIALIZING)
                 self.model.initialize(self.Ts, None)
-                if self.u_hold is not None:
-                    self.model.set_inputs(self.u_hold)
+                self._apply_held()
                 self.model.warm_up(self.Ts)
-                self._enter(State.INITIALIZED, out)
-                return out
-            if t == PduType.STC_send_outputs:
-                self._enter(State.SENDING_I, out)
-                self._send_outputs(0, out)
-                self._enter(State.CONFIGURED, out)
-                return out
-            if t == PduType.STC_run:
+                if self.state == State.INITIALIZING:
+                    self._ntf(State.INITIALIZED)
+            elif t == PduType.STC_send_outputs:
+                self._ntf(State.SENDING_I)
+                y = self.model.outputs()
+                for data_id in proto.config.initialization_ids(self.codecs_out):
+                    c = self.codecs_out[data_id]
+                    self.link.send_data(c.pack(y), c.seq - 1, self.targets[data_id])
+                self._ntf(State.CONFIGURED)
+            elif t == PduType.STC_run:
                 if self.state == State.CONFIGURED:
-                    self._enter(State.SYNCHRONIZING, out)
-                    self._enter(State.SYNCHRONIZED, out)
-                    return out
-                start = pdu.start_time
-                if start and start - time.time() > 60:
-                    return [self._nack(pdu.seq, Error.INVALID_START_TIME)]
-                self._run_start = start
-                self._enter(State.RUNNING, out)
-                return out
-            if t == PduType.STC_stop:
-                self._enter(State.STOPPING, out)
-                self._enter(State.STOPPED, out)
-                return out
+                    self._ntf(State.SYNCHRONIZING)
+                    self._ntf(State.SYNCHRONIZED)
+                else:
+                    self._run_start = pdu.start_time
+                    self._ntf(State.RUNNING)
+            elif t == PduType.STC_stop:
+                self._ntf(State.STOPPING)
+                self._ntf(State.STOPPED)
         except BenchError as exc:
-            self.log(f"{t.name} failed: {exc}")
-            self.events.append(f"{t.name} failed: {exc}")
-            self.state = State.ERROR_HANDLING
-            out = [self._nack(pdu.seq, Error.PROTOCOL_ERROR_GENERIC)]
-            self._enter(State.ERROR_HANDLING, out)
-            self._enter(State.ERROR_RESOLVED, out)
-            return out
-        return [self._nack(pdu.seq, Error.NOT_SUPPORTED_PDU)]
+            self._error(Error.PROTOCOL_ERROR_GENERIC, f"{t.name} failed: {exc}")
 
-    def _configure_pdu(self, pdu):
-        t = pdu.type
-        seq = pdu.seq
-        if t == PduType.CFG_time_res:
-            if pdu.numerator == 0 or pdu.denominator == 0:
-                return [self._nack(seq, Error.INVALID_TIME_RESOLUTION)]
-            self.numerator, self.denominator = pdu.numerator, pdu.denominator
-        elif t == PduType.CFG_steps:
-            if pdu.steps != 1:
-                return [self._nack(seq, Error.NOT_SUPPORTED_VARIABLE_STEPS)]
-            self.steps[pdu.data_id] = pdu.steps
-        elif t == PduType.CFG_input:
-            v = self.vars.get(pdu.target_vr)
-            if v is None or v.causality != "input":
-                return [self._nack(seq, Error.INVALID_VALUE_REFERENCE)]
-            if pdu.source_data_type != dcp.DataType.float64:
-                return [self._nack(seq, Error.INVALID_SOURCE_DATA_TYPE)]
-            self.inputs.setdefault(pdu.data_id, {})[pdu.pos] = v.name
-        elif t == PduType.CFG_output:
-            v = self.vars.get(pdu.source_vr)
-            if v is None or v.causality != "output":
-                return [self._nack(seq, Error.INVALID_VALUE_REFERENCE)]
-            self.outputs.setdefault(pdu.data_id, {})[pdu.pos] = v.name
-        elif t == PduType.CFG_clear:
-            self._clear_config()
-        elif t == PduType.CFG_target_network_information:
-            if pdu.transport_protocol != dcp.UDP_IPv4:
-                return [self._nack(seq, Error.INVALID_TRANSPORT_PROTOCOL)]
-            self.targets[pdu.data_id] = (dcp.u32_to_ip(pdu.ip), pdu.port)
-        elif t == PduType.CFG_source_network_information:
-            if pdu.transport_protocol != dcp.UDP_IPv4:
-                return [self._nack(seq, Error.INVALID_TRANSPORT_PROTOCOL)]
-            if pdu.port not in (0, self.addr[1]):
-                return [self._nack(seq, Error.INVALID_NETWORK_INFORMATION)]
-        elif t == PduType.CFG_parameter:
-            v = self.vars.get(pdu.parameter_vr)
-            if v is None or v.causality != "parameter":
-                return [self._nack(seq, Error.INVALID_VALUE_REFERENCE)]
-            try:
-                value = dcp.decode_value(pdu.source_data_type, pdu.value)
-            except (dcp.MalformedPdu, KeyError, ValueError):
-                return [self._nack(seq, Error.INVALID_PAYLOAD)]
-            self.parameters[v.name] = value
-        return [self._ack(seq)]
+    def _parameters(self):
+        out = {}
+        for vr, (src, raw) in self.proto.config.parameters.items():
+            v = self.vars[vr]
+            value = dcp.decode_value(src, raw)
+            out[v.name] = float(value) if v.dtype in (dcp.DataType.float32,
+                                                      dcp.DataType.float64) else int(value)
+        effects = getattr(self.model, "effects", None)
+        if effects:
+            from bench.hil.plant_slave import apply_rig_effects
+            out = apply_rig_effects(effects, out, self.model)
+        return out
 
-    def _clear_config(self):
-        self.inputs.clear()
-        self.outputs.clear()
-        self.steps.clear()
-        self.targets.clear()
-        self.parameters.clear()
-
-    def _check_config(self):
-        for table, gap in ((self.inputs, Error.INCOMPLETE_CONFIG_GAP_INPUT_POS),
-                           (self.outputs, Error.INCOMPLETE_CONFIG_GAP_OUTPUT_POS)):
-            for data_id, pos in table.items():
-                if sorted(pos) != list(range(len(pos))):
-                    return gap
-        if len(self.inputs) != 1 or len(self.outputs) != 1:
-            return Error.INCOMPLETE_CONFIGURATION
-        out_id = next(iter(self.outputs))
-        if out_id not in self.targets:
-            return Error.INCOMPLETE_CONFIG_NW_INFO_OUTPUT
-        for data_id in list(self.inputs) + list(self.outputs):
-            if self.steps.get(data_id, 1) != 1:
-                return Error.INCOMPLETE_CONFIG_STEPS
-        return Error.NONE
-
-    def _setup_io(self):
-        (self.in_id, ins), = self.inputs.items()
-        (self.out_id, outs), = self.outputs.items()
-        self.in_names = [ins[i] for i in range(len(ins))]
-        self.out_names = [outs[i] for i in range(len(outs))]
-        self.in_codec = dcp.DataCodec(self.in_id, [dcp.DataType.float64] * len(ins))
-        self.out_codec = dcp.DataCodec(self.out_id, [dcp.DataType.float64] * len(outs))
-        self.target = self.targets[self.out_id]
+    def _configure(self):
+        """STC_configure: the model instantiated with the parameters, the I/O laid out."""
+        c = self.proto.config
+        self.model.instantiate(self._parameters())
+        in_vrs = sorted({vr for pos in c.inputs.values() for vr, _ in pos.values()})
+        out_vrs = sorted({vr for pos in c.outputs.values() for vr in pos.values()})
+        self.in_names = [self.vars[vr].name for vr in in_vrs]
+        self.out_names = [self.vars[vr].name for vr in out_vrs]
+        in_index = {n: i for i, n in enumerate(self.in_names)}
+        out_index = {n: i for i, n in enumerate(self.out_names)}
+        self.codecs_in = {d: _InputCodec(d, pos, self.vars, in_index)
+                          for d, pos in sorted(c.inputs.items())}
+        self.codecs_out = {d: _OutputCodec(d, pos, self.vars, out_index)
+                           for d, pos in sorted(c.outputs.items())}
+        self.targets = {d: (dcp.u32_to_ip(ip), port) for d, (ip, port) in c.targets.items()}
         self.model.io(self.in_names, self.out_names)
+        self.u = np.array([float(self.vars[vr].start or 0.0) for vr in in_vrs])
+        self.model_ready = True
 
-    @property
-    def Ts(self):
-        return self.numerator / self.denominator
+    def _apply_held(self):
+        for data_id, values in self.u_hold.items():
+            codec = self.codecs_in[data_id]
+            for j, x in zip(codec.targets, values):
+                self.u[j] = x
+        if self.model_ready:
+            self.model.set_inputs(self.u)
 
-    def _send_outputs(self, seq, out=None):
-        data = self.out_codec.pack(seq, self.model.outputs())
-        self.link.send(data, self.target)
-
-    def _data(self, seq, data_id, payload, now, current=-1):
-        if self.state not in dcp.DATA_STATES or data_id not in self.inputs:
-            self._malformed(f"DAT_input_output data id {data_id} not configured as input "
-                            f"(state {self.state.name})", self.master or ("?", 0))
+    def _data(self, pdu, addr, now, current):
+        codec = self.codecs_in.get(pdu.data_id)
+        if self.state not in dcp.DATA_STATES or codec is None:
+            self.malformed += 1   # DCPLib drops it silently; here it is counted
+            self._limited_log("data", f"DAT_input_output data id {pdu.data_id} from {_addr(addr)} "
+                              f"dropped: not a configured input (state {self.state.name})")
             return
-        n = len(self.in_names)
-        if len(payload) != 8 * n:
-            self._malformed(f"payload of {len(payload)} bytes for {n} float64", self.master)
+        if 5 + len(pdu.payload) != codec.size:
+            codec.channel.counts["malformed"] += 1
+            self.malformed += 1
+            self._limited_log("malformed", f"DAT_input_output of {5 + len(pdu.payload)} bytes "
+                              f"from {_addr(addr)} dropped (data id {pdu.data_id} takes "
+                              f"{codec.size})")
             return
-        values = list(struct.unpack(f"<{n}d", payload))
-        if not all(math.isfinite(x) for x in values):
-            self._malformed("non-finite command value", self.master)
+        seq, values = codec.values(bytes([0xF0]) + struct.pack("<HH", pdu.seq, pdu.data_id)
+                                   + pdu.payload)
+        if values is None:
+            codec.channel.counts["malformed"] += 1
+            self.malformed += 1
+            self._limited_log("malformed", f"non-finite command from {_addr(addr)} dropped")
             return
         self.last_rx_ns = now
         if self.state == State.RUNNING:
-            self.channel.accept(seq, values, now, current)
+            codec.channel.accept(seq, values, now, current)
         else:
-            self.u_hold = values
-            if self.state in (State.INITIALIZED, State.SYNCHRONIZED, State.CONFIGURED):
-                self.channel.value = values
+            self.u_hold[pdu.data_id] = values
+            if self.model_ready and self.state in (State.CONFIGURED, State.INITIALIZED,
+                                                   State.SYNCHRONIZED):
+                codec.channel.value = values
+
+    def _close_model(self):
+        self.model_ready = False
+        try:
+            self.model.close()
+        except Exception as exc:  # teardown must not hide the report
+            self.log(f"closing the FMU: {exc}")
 
     # -- serving
     def serve(self, sessions=1, idle=None):
         """Serve ``sessions`` masters one after the other (0: for ever).
         ``idle``: give up after that many seconds without a master (None: wait)."""
         done = 0
+        hb = (f", heartbeat {self.heartbeat:g} s" if self.heartbeat else
+              ", no heartbeat monitoring")
         self.log(f"{self.desc.name} ({self.model.backend}) listening on "
                  f"{self.addr[0]}:{self.addr[1]} (DCP 1.0 UDP_IPv4, soft real time, "
-                 f"Ts = {self.Ts * 1e3:g} ms)")
+                 f"Ts = {self.Ts * 1e3:g} ms{hb})")
         while sessions == 0 or done < sessions:
             t_wait = time.monotonic()
             while self.state == State.ALIVE:
@@ -654,28 +806,35 @@ class DcpPlantSlave:
         return self.reports
 
     def _session(self):
-        """From registration to deregistration (or the master's disappearance)."""
+        """From registration to deregistration (or the release of an abandoned session)."""
         ended = "deregistered"
-        try:
-            while self.state != State.ALIVE:
-                if self.state == State.RUNNING:
-                    self._run()
-                    continue
-                pkt = self.link.recv(0.2)
-                if pkt is not None:
-                    self.handle(*pkt)
-                if (time.perf_counter_ns() - self.last_rx_ns) * 1e-9 > self.timeout:
-                    raise PeerGone(f"master {self.master[0]}:{self.master[1]} silent for "
-                                   f"{self.timeout:g} s in state {self.state.name}")
-        except PeerGone as exc:
-            ended = str(exc)
-            self.log(f"{exc}: session closed")
+        hb_ns = int(self.heartbeat * 1e9) if self.heartbeat else None
+        while self.state != State.ALIVE:
+            if self.state == State.RUNNING:
+                self._run()
+                continue
+            pkt = self.link.recv(0.05)
+            if pkt is not None:
+                self.handle(*pkt)
+            st = self.state
+            if hb_ns and st not in (State.ALIVE, State.ERROR_HANDLING, State.ERROR_RESOLVED) and \
+                    time.perf_counter_ns() - self.last_state_request_ns > hb_ns:
+                self._error(Error.PROTOCOL_ERROR_HEARTBEAT_MISSED,
+                            f"heartbeat missed: no INF_state from {_addr(self.master)} for "
+                            f"{self.heartbeat:g} s in state {st.name}: ERROR_HANDLING, "
+                            f"fail-safe u = 0")
+            if st == State.ERROR_RESOLVED and \
+                    (time.perf_counter_ns() - self.last_rx_ns) * 1e-9 > self.release:
+                ended = (f"master {_addr(self.master)} gone: no STC_reset or STC_deregister "
+                         f"within {self.release:g} s in ERROR_RESOLVED; session released "
+                         f"(back to ALIVE)")
+                self.log(ended)
+                self._ntf(State.ALIVE)
+        if self.proto.error_code != Error.NONE and ended == "deregistered":
+            ended = f"deregistered after {self.proto.error_code.name}"
         report = self.session_report(ended)
         self.log(self.format_report(report))
-        try:
-            self.model.close()
-        except Exception as exc:  # teardown must not hide the report
-            self.log(f"closing the FMU: {exc}")
+        self._close_model()
         master = self.master
         self._reset_session()
         report["master"] = master
@@ -683,74 +842,97 @@ class DcpPlantSlave:
 
     def _run(self):
         """The paced loop of RUNNING (see the module docstring)."""
-        model, link, ch = self.model, self.link, self.channel
+        model, link = self.model, self.link
         Ts = self.Ts
         pacer = Pacer(Ts, **({"spin_ns": self.spin_ns} if self.spin_ns is not None else {}))
         timing = self.timing = Timing(Ts, 16384)
         clock = time.perf_counter_ns
         window_ns = int(self.window * Ts * 1e9)
         watchdog_ns = int(self.watchdog * 1e9)
-        timeout_ns = int(self.timeout * 1e9)
-        pack = self.out_codec.pack
-        in_size = self.in_codec.size
-        unpack = self.in_codec.struct.unpack
-        in_id = self.in_id
-        target = self.target
-        u = list(ch.value) if ch.value is not None else [0.0] * len(self.in_names)
-        model.set_inputs(u)
-        self.applied = array("l")  # per step: sequence index of the command applied
-        self.failsafe_steps = 0
-        self.watchdog_trips = 0
+        hb_ns = int(self.heartbeat * 1e9) if self.heartbeat else None
+        cfg = self.proto.config
+        outs = [(self.codecs_out[d], self.targets[d]) for d in cfg.running_ids(self.codecs_out)]
+        ins = [self.codecs_in[d] for d in sorted(self.codecs_in)]
+        primary = ins[0] if ins else None
+        ch = primary.channel if primary else InputChannel()
+        in_size = primary.size if primary else -1
+        in_id = primary.data_id if primary else -1
+        unpack = primary.struct.unpack if primary else None
+        peers = self.peers
+        u = self.u
+        self._apply_held()
+        for c in ins:
+            if c.data_id in self.u_hold:
+                c.channel.value = self.u_hold[c.data_id]
+        failsafe_u = np.zeros(len(u))
         start = getattr(self, "_run_start", 0)
-        if start:
-            delay = start - time.time()
-            if delay > 0:
-                time.sleep(delay)
+        t_start = time.time()
+        while start and time.time() < start and self.state == State.RUNNING:
+            if time.time() - t_start > 3600:
+                break
+            pkt = link.recv(min(0.05, max(0.0, start - time.time())))
+            if pkt is not None:
+                self.handle(*pkt)
+        if self.state != State.RUNNING:
+            return
+        offset = None
+        self.log(f"running: {self.in_names} in (data ids {sorted(self.codecs_in)}), "
+                 f"{self.out_names} out (data ids {[c.data_id for c, _ in outs]}) to "
+                 f"{', '.join(sorted({_addr(a) for _, a in outs})) or 'nobody'}")
         k = 0
         recv = link.recv
-        self.log(f"running: {self.in_names} in (data id {self.in_id}), {self.out_names} out "
-                 f"(data id {self.out_id}) to {target[0]}:{target[1]}")
         with quiet_gc():
             t0 = pacer.start()
             timing.wall_start_ns = t0
             ch.last_new_ns = t0
+            for c in ins:
+                c.channel.last_new_ns = t0
             self.last_rx_ns = t0
             while self.state == State.RUNNING:
                 now, late = pacer.wait(k)
                 t = k * Ts
                 y = model.outputs()
-                link.send_data(pack(k, y), k, target)
+                for c, target in outs:
+                    link.send_data(c.pack(y), c.seq - 1, target)
                 c1 = clock()
                 compute = c1 - now
                 cmd_deadline = pacer.deadline(k) + window_ns
-                while ch.highest < k:
-                    rest = cmd_deadline - clock()
-                    if rest <= 0:
-                        break
-                    pkt = recv(rest * 1e-9)
+                want = k + offset if offset is not None else None
+                n_new = ch.n_new
+                for _ in range(MAX_READS_PER_STEP):
+                    waiting = primary is not None and (ch.highest < want if want is not None
+                                                       else ch.n_new == n_new)
+                    rest = cmd_deadline - clock() if waiting else 0
+                    pkt = recv(rest * 1e-9 if rest > 0 else 0)
                     if pkt is None:
+                        if waiting and clock() < cmd_deadline:
+                            continue
                         break
                     data, addr = pkt
-                    if len(data) == in_size and data[0] == 0xF0 and addr == self.master:
+                    if len(data) == in_size and data[0] == 0xF0 and addr in peers:
                         vals = unpack(data)
                         if vals[2] == in_id and all(map(math.isfinite, vals[3:])):
                             r = clock()
                             self.last_rx_ns = r
-                            ch.accept(vals[1], vals[3:], r, k)
+                            ch.accept(vals[1], vals[3:], r, want if want is not None else -1)
                             continue
-                    self.handle(data, addr)
+                    self.handle(data, addr, want if want is not None else -1)
                     if self.state != State.RUNNING:
                         break
                 if self.state != State.RUNNING:
                     break
                 c2 = clock()
-                if ch.highest == k:
+                if (ch.highest >= want) if want is not None else ch.n_new > n_new:
                     ch.counts["fresh"] += 1
+                    if offset is None or abs(ch.highest - (k + offset)) > 50:
+                        offset = ch.highest - k
                 else:
                     ch.counts["held"] += 1
-                if ch.value is not None:
-                    u = ch.value
-                if c2 - ch.last_new_ns > watchdog_ns:
+                for c in ins:
+                    if c.channel.value is not None:
+                        for j, x in zip(c.targets, c.channel.value):
+                            u[j] = x
+                if c2 - ch.last_new_ns > watchdog_ns and primary is not None:
                     if not self.failsafe:
                         self.failsafe = True
                         self.watchdog_trips += 1
@@ -758,28 +940,23 @@ class DcpPlantSlave:
                                f"at t = {t:.3f} s: fail-safe u = 0 applied")
                         self.events.append(msg)
                         self.log(msg)
-                    u = [0.0] * len(u)
+                    model.set_inputs(failsafe_u)
                     self.failsafe_steps += 1
-                elif self.failsafe:
-                    self.failsafe = False
-                    msg = f"commands resumed at t = {t:.3f} s: fail-safe released"
-                    self.events.append(msg)
-                    self.log(msg)
-                if c2 - self.last_rx_ns > timeout_ns:
-                    msg = (f"master {self.master[0]}:{self.master[1]} silent for "
-                           f"{self.timeout:g} s at t = {t:.3f} s: run ended, valve held at "
-                           f"u = 0 (fail-safe)")
-                    self.events.append(msg)
-                    self.log(msg)
-                    out = []
-                    self._enter(State.ERROR_HANDLING, out)
-                    self._enter(State.ERROR_RESOLVED, out)
-                    for r in out:
-                        self._send(r)
+                else:
+                    if self.failsafe:
+                        self.failsafe = False
+                        msg = f"commands resumed at t = {t:.3f} s: fail-safe released"
+                        self.events.append(msg)
+                        self.log(msg)
+                    model.set_inputs(u)
+                if hb_ns and c2 - self.last_state_request_ns > hb_ns:
                     timing.wall_end_ns = clock()
                     self.steps_run = k
-                    raise PeerGone(f"master {self.master[0]}:{self.master[1]} gone")
-                model.set_inputs(u)
+                    self._error(Error.PROTOCOL_ERROR_HEARTBEAT_MISSED,
+                                f"heartbeat missed: no INF_state from {_addr(self.master)} for "
+                                f"{self.heartbeat:g} s at t = {t:.3f} s: ERROR_HANDLING, run "
+                                f"ended, valve held at u = 0 (fail-safe)")
+                    break
                 model.step(t, Ts)
                 self.applied.append(-1 if self.failsafe else
                                     (ch.highest if ch.value is not None else -2))
@@ -787,20 +964,31 @@ class DcpPlantSlave:
                 compute += end - c2
                 timing.add(late, compute, end - now, end > pacer.deadline(k + 1))
                 k += 1
-        link.flush(target)
-        timing.wall_end_ns = clock()
-        self.steps_run = k
+        for _, target in outs:
+            link.flush(target)
+        if timing.wall_end_ns is None:
+            timing.wall_end_ns = clock()
+        self.steps_run = max(self.steps_run, k)
 
     # -- reports
     def session_report(self, ended):
+        ins = [self.codecs_in[d] for d in sorted(self.codecs_in)]
+        commands = ins[0].channel.report() if ins else InputChannel().report()
+        commands["malformed"] = self.malformed
         r = {"slave": self.desc.name, "backend": self.model.backend, "ended": ended,
-             "commands": self.channel.report(), "rejected_control": self.rejected,
-             "watchdog": {"timeout_s": self.watchdog,
-                          "trips": getattr(self, "watchdog_trips", 0),
-                          "failsafe_steps": getattr(self, "failsafe_steps", 0)},
-             "events": list(self.events), "steps": getattr(self, "steps_run", 0),
+             "commands": commands,
+             "inputs": {str(c.data_id): c.channel.report() for c in ins},
+             "outputs_sent": {str(d): c.seq for d, c in self.codecs_out.items()},
+             "rejected_control": self.rejected, "foreign": self.foreign,
+             "malformed": self.malformed, "nacks": self.nacks,
+             "before_register": getattr(self, "unattached_before", 0),
+             "error_code": self.proto.error_code.name,
+             "heartbeat_s": self.heartbeat,
+             "watchdog": {"timeout_s": self.watchdog, "trips": self.watchdog_trips,
+                          "failsafe_steps": self.failsafe_steps},
+             "events": list(self.events), "steps": self.steps_run,
              "window": self.window, "timing": self.timing.summary() if self.timing else None}
-        if self.record_steps and hasattr(self, "applied"):
+        if self.record_steps:
             # per step: the index of the command applied (-1 fail-safe u = 0, -2 none yet: u = 0)
             r["applied"] = self.applied.tolist()
         return r
@@ -811,7 +999,8 @@ class DcpPlantSlave:
         lines = [f"session ended ({r['ended']}): {r['steps']} steps",
                  f"  commands: received {c['received']}, fresh {c['fresh']}, held {c['held']}, "
                  f"late {c['late']}, lost {c['lost']}, duplicates {c['duplicates']}, "
-                 f"reordered {c['reordered']}, malformed {c['malformed']}",
+                 f"reordered {c['reordered']}, malformed {r['malformed']}",
+                 f"  from other senders {r['foreign']}, refused control PDUs {r['nacks']}",
                  f"  watchdog ({r['watchdog']['timeout_s'] * 1e3:g} ms): {r['watchdog']['trips']} "
                  f"trip(s), {r['watchdog']['failsafe_steps']} fail-safe step(s)"]
         if r["timing"]:
@@ -820,4 +1009,8 @@ class DcpPlantSlave:
 
 
 def write_reports(path, reports):
-    Path(path).write_text(json.dumps(reports, indent=2, default=str) + "\n", encoding="utf-8")
+    """The session reports as JSON (atomically: a reader never sees half a file)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(reports, indent=2, default=str) + "\n", encoding="utf-8")
+    tmp.replace(path)

@@ -100,19 +100,59 @@ How the bench uses it (bench.hil.plant_slave / bench.hil.controller_master):
 - control PDUs are retransmitted by the master (5 times, 0.2 s apart); no
   heartbeat: a silent peer is detected on the data stream (timeouts).
 """
-from bench.hil.dcp.constants import (MAJOR_VERSION, MASTER_ID, MINOR_VERSION, UDP_IPv4, DataType,
-                                     Error, OpMode, PduType, State)
-from bench.hil.dcp.pdu import (LAYOUTS, TYPE_CODES, DataCodec, MalformedPdu, Pdu, decode,
-                               decode_value, encode, encode_value, ip_to_u32, u32_to_ip)
-from bench.hil.dcp.description import (FMI_TO_DCP, SlaveDescription, SlaveVariable,
-                                       description_from_model, fmu_uuid,
-                                       parse_slave_description, slave_description_xml)
-from bench.hil.dcp.states import AUTOMATIC, DATA_STATES, TRANSITIONS, check_transition
+from bench.hil.dcp.constants import (
+                                     MAJOR_VERSION,
+                                     MASTER_ID,
+                                     MINOR_VERSION,
+                                     DataType,
+                                     Error,
+                                     OpMode,
+                                     PduType,
+                                     Scope,
+                                     State,
+                                     UDP_IPv4,
+                                     error_name,
+)
+from bench.hil.dcp.description import (
+                                     FMI_TO_DCP,
+                                     SlaveDescription,
+                                     SlaveVariable,
+                                     description_from_model,
+                                     fmu_uuid,
+                                     parse_slave_description,
+                                     slave_description_xml,
+)
 from bench.hil.dcp.link import FaultInjector, Link, parse_hostport
+from bench.hil.dcp.pdu import (
+                                     LAYOUTS,
+                                     TYPE_CODES,
+                                     DataCodec,
+                                     MalformedPdu,
+                                     Pdu,
+                                     decode,
+                                     decode_value,
+                                     encode,
+                                     encode_value,
+                                     ip_to_u32,
+                                     u32_to_ip,
+)
+from bench.hil.dcp.states import (
+                                     ALLOWED,
+                                     AUTOMATIC,
+                                     CAST_ALLOWED,
+                                     DATA_STATES,
+                                     TRANSITIONS,
+                                     Configuration,
+                                     SlaveProtocol,
+                                     Verdict,
+                                     cast_allowed,
+                                     check_transition,
+)
 
 __all__ = ["MAJOR_VERSION", "MASTER_ID", "MINOR_VERSION", "UDP_IPv4", "DataType", "Error", "OpMode",
-           "PduType", "State", "LAYOUTS", "TYPE_CODES", "DataCodec", "MalformedPdu", "Pdu",
+           "PduType", "Scope", "State", "error_name", "LAYOUTS", "TYPE_CODES", "DataCodec", "MalformedPdu", "Pdu",
            "decode", "decode_value", "encode", "encode_value", "ip_to_u32", "u32_to_ip",
            "FMI_TO_DCP", "SlaveDescription", "SlaveVariable", "description_from_model", "fmu_uuid",
-           "parse_slave_description", "slave_description_xml", "AUTOMATIC", "DATA_STATES",
-           "TRANSITIONS", "check_transition", "FaultInjector", "Link", "parse_hostport"]
+           "parse_slave_description", "slave_description_xml", "ALLOWED", "AUTOMATIC",
+           "CAST_ALLOWED", "DATA_STATES", "TRANSITIONS", "Configuration", "SlaveProtocol", "Verdict",
+           "cast_allowed", "check_transition", "FaultInjector", "Link", "parse_hostport"]

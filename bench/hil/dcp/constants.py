@@ -2,7 +2,7 @@
 data types and error codes (values as the standard and DCPLib define them)."""
 from enum import IntEnum
 
-__all__ = ["PduType", "State", "OpMode", "DataType", "Error", "UDP_IPv4", "MAJOR_VERSION",
+__all__ = ["PduType", "State", "OpMode", "DataType", "Error", "Scope", "error_name", "UDP_IPv4", "MAJOR_VERSION",
            "MINOR_VERSION", "MASTER_ID"]
 
 class PduType(IntEnum):
@@ -86,6 +86,10 @@ class DataType(IntEnum):
 
 
 class Error(IntEnum):
+    """Every error code of DCP 1.0 (DCPLib's DcpError).  DCPLib writes
+    NOT_SUPPORTED_TRANSPORT_PROTOCOL as the octal literal 04004 (= 0x0804);
+    the standard's value 0x4004 is used here."""
+
     NONE = 0x0000
     PROTOCOL_ERROR_GENERIC = 0x1001
     PROTOCOL_ERROR_HEARTBEAT_MISSED = 0x1002
@@ -93,11 +97,15 @@ class Error(IntEnum):
     PROTOCOL_ERROR_PROPERTY_VIOLATED = 0x1004
     PROTOCOL_ERROR_STATE_TRANSITION_IN_PROGRESS = 0x1005
     INVALID_LENGTH = 0x2001
+    INVALID_LOG_CATEGORY = 0x2002
+    INVALID_LOG_LEVEL = 0x2003
+    INVALID_LOG_MODE = 0x2004
     INVALID_MAJOR_VERSION = 0x2005
     INVALID_MINOR_VERSION = 0x2006
     INVALID_NETWORK_INFORMATION = 0x2007
     INVALID_OP_MODE = 0x2008
     INVALID_PAYLOAD = 0x2009
+    INVALID_SCOPE = 0x200A
     INVALID_SOURCE_DATA_TYPE = 0x200B
     INVALID_START_TIME = 0x200C
     INVALID_STATE_ID = 0x200D
@@ -109,11 +117,36 @@ class Error(IntEnum):
     INVALID_SEQUENCE_ID = 0x2013
     INCOMPLETE_CONFIG_GAP_INPUT_POS = 0x3001
     INCOMPLETE_CONFIG_GAP_OUTPUT_POS = 0x3002
+    INCOMPLETE_CONFIG_GAP_TUNABLE_POS = 0x3003
+    INCOMPLETE_CONFIG_NW_INFO_INPUT = 0x3004
     INCOMPLETE_CONFIG_NW_INFO_OUTPUT = 0x3005
+    INCOMPLETE_CONFIG_NW_INFO_TUNABLE = 0x3006
+    INCOMPLETE_CONFIG_SCOPE = 0x3007
     INCOMPLETE_CONFIG_STEPS = 0x3008
+    INCOMPLETE_CONFIG_TIME_RESOLUTION = 0x3009
     INCOMPLETE_CONFIGURATION = 0x300A
+    NOT_SUPPORTED_LOG_ON_NOTIFICATION = 0x4001
+    NOT_SUPPORTED_LOG_ON_REQUEST = 0x4002
     NOT_SUPPORTED_VARIABLE_STEPS = 0x4003
+    NOT_SUPPORTED_TRANSPORT_PROTOCOL = 0x4004
     NOT_SUPPORTED_PDU = 0x4005
+    NOT_SUPPORTED_PDU_SIZE = 0x4006
+
+
+class Scope(IntEnum):
+    """CFG_scope: in which superstates the PDUs of a data id are valid."""
+
+    Initialization_Run_NonRealTime = 0x00
+    Initialization = 0x01
+    Run_NonRealTime = 0x02
+
+
+def error_name(code):
+    """The name of an error code (hex for a code outside the table)."""
+    try:
+        return Error(code).name
+    except ValueError:
+        return f"0x{int(code):04X}"
 
 
 UDP_IPv4 = 0

@@ -192,7 +192,7 @@ class Link:
             self._timeout = timeout
         try:
             return self.sock.recvfrom(65536)
-        except (socket.timeout, BlockingIOError):
+        except (TimeoutError, BlockingIOError):
             return None
         except OSError:  # ICMP port unreachable surfaces here on some systems
             return None

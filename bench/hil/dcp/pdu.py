@@ -26,11 +26,13 @@ LAYOUTS = {
                                                          "transport_protocol", "port", "ip")),
     PduType.CFG_source_network_information: ("<HBHBHI", ("seq", "receiver", "data_id",
                                                          "transport_protocol", "port", "ip")),
+    PduType.CFG_scope: ("<HBHB", ("seq", "receiver", "data_id", "scope")),
     PduType.INF_state: ("<HB", ("seq", "receiver")),
     PduType.INF_error: ("<HB", ("seq", "receiver")),
     PduType.RSP_ack: ("<HB", ("resp_seq", "sender")),
     PduType.RSP_nack: ("<HBHH", ("resp_seq", "sender", "exp_seq", "error")),
     PduType.RSP_state_ack: ("<HBB", ("resp_seq", "sender", "state_id")),
+    PduType.RSP_error_ack: ("<HBH", ("resp_seq", "sender", "error")),
     PduType.NTF_state_changed: ("<BB", ("sender", "state_id")),
 }
 for _t in (PduType.STC_deregister, PduType.STC_prepare, PduType.STC_configure,
@@ -48,7 +50,16 @@ TYPE_CODES = {DataType.uint8: "B", DataType.uint16: "H", DataType.uint32: "I",
 
 
 class MalformedPdu(ValueError):
-    """A datagram that is not a valid PDU of the implemented subset."""
+    """A datagram that is not a valid PDU of the implemented subset.
+
+    ``header``: (type, seq, receiver) when the datagram is a control PDU of a
+    known type whose common header could be read (a PDU of a wrong length:
+    a slave answers it with RSP_nack INVALID_LENGTH), else None.
+    """
+
+    def __init__(self, message, header=None):
+        super().__init__(message)
+        self.header = header
 
 
 @dataclass
@@ -98,9 +109,12 @@ def decode(data):
             raise MalformedPdu(f"DAT_input_output of {len(data)} bytes (header is 5)")
         _, seq, data_id = _DAT_HEAD.unpack_from(data)
         return Pdu(ptype, {"seq": seq, "data_id": data_id, "payload": bytes(data[5:])})
+    header = None
+    if 0x01 <= ptype <= 0x82 and len(data) >= 4:
+        header = (ptype, *struct.unpack_from("<HB", data, 1))
     if ptype == PduType.CFG_parameter:
         if len(data) < 1 + _PARAM_HEAD.size:
-            raise MalformedPdu(f"CFG_parameter of {len(data)} bytes")
+            raise MalformedPdu(f"CFG_parameter of {len(data)} bytes", header)
         seq, rcv, vr, dt = _PARAM_HEAD.unpack_from(data, 1)
         return Pdu(ptype, {"seq": seq, "receiver": rcv, "parameter_vr": vr,
                            "source_data_type": dt, "value": bytes(data[1 + _PARAM_HEAD.size:])})
@@ -113,7 +127,7 @@ def decode(data):
         raise MalformedPdu(f"{ptype.name} is not implemented")
     st, names = entry
     if len(data) != 1 + st.size:
-        raise MalformedPdu(f"{ptype.name} of {len(data)} bytes (expected {1 + st.size})")
+        raise MalformedPdu(f"{ptype.name} of {len(data)} bytes (expected {1 + st.size})", header)
     return Pdu(ptype, dict(zip(names, st.unpack_from(data, 1))))
 
 
@@ -157,6 +171,6 @@ class DataCodec:
                                f"{self.data_id} (expected {self.size})")
         vals = self.struct.unpack(data)
         if vals[0] != PduType.DAT_input_output or vals[2] != self.data_id:
-            raise MalformedPdu("not a DAT_input_output of data id %d" % self.data_id)
+            raise MalformedPdu(f"not a DAT_input_output of data id {self.data_id}")
         return vals[1], vals[3:]
 
