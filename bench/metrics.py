@@ -25,9 +25,12 @@ Definitions
 import math
 
 import numpy as np
-
 from hydroservo import closed_loop
 
+__all__ = ["COL", "METRICS", "peak_error", "rms_error", "settling_time", "steady_state_error",
+           "fit_fundamental", "amplitude_phase", "applicable", "evaluate"]
+
+#: Columns of a closed-loop record by name.
 COL = {name: i for i, name in enumerate(closed_loop.COLUMNS)}
 
 #: Metrics that :func:`evaluate` knows, with their unit.
@@ -39,6 +42,7 @@ METRICS = {
     "settling_time": "s (worst over the moves of a step scenario)",
     "amplitude_ratio": "1 (sine scenarios)",
     "phase_lag": "deg (sine scenarios)",
+    "steady_peak_error": "m or N (sine scenarios: max |e| from the second period on)",
 }
 
 
@@ -54,29 +58,136 @@ def _window(t, t_start=None, t_stop=None):
     return mask
 
 
-def peak_error(e, t=None, t_start=None):
-    """max |e| over the samples with t >= t_start (all samples without t)."""
+def peak_error(e, t=None, t_start=None) -> float:
+    """max |e| over the samples with t >= t_start (all samples without t).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    e : array
+
+
+        Tracking error.
+
+
+    t : array, optional
+
+
+        Sample times, s.
+
+
+    t_start : float, optional
+
+
+        Leave out the samples before it, s.
+
+
+    """
     e = np.asarray(e, dtype=float)
     if t is not None:
         e = e[_window(t, t_start)]
     return float(np.max(np.abs(e))) if e.size else math.nan
 
 
-def rms_error(e, t=None, t_start=None):
-    """sqrt(mean(e**2)) over the samples with t >= t_start."""
+def rms_error(e, t=None, t_start=None) -> float:
+    """sqrt(mean(e**2)) over the samples with t >= t_start.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    e : array
+
+
+        Tracking error.
+
+
+    t : array, optional
+
+
+        Sample times, s.
+
+
+    t_start : float, optional
+
+
+        Leave out the samples before it, s.
+
+
+    """
     e = np.asarray(e, dtype=float)
     if t is not None:
         e = e[_window(t, t_start)]
     return float(np.sqrt(np.mean(e * e))) if e.size else math.nan
 
 
-def settling_time(t, e, t_end, step, frac=0.02, abs_band=0.0, t_stop=None):
+def settling_time(t, e, t_end, step, frac=0.02, abs_band=0.0, t_stop=None) -> float:
     """Time after ``t_end`` from which |e| stays within max(frac*|step|, abs_band).
 
     ``e`` is the tracking error, ``t_end`` the end of the move, ``t_stop``
     the end of the window (default: last sample).  Returns 0.0 when |e| is
     in the band from ``t_end`` on, ``inf`` when it is outside at the last
     sample of the window, NaN when the window is empty.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    t : array
+
+
+        Sample times, s.
+
+
+    e : array
+
+
+        Tracking error.
+
+
+    t_end : float
+
+
+        End of the move, s.
+
+
+    step : float
+
+
+        Size of the move.
+
+
+    frac : float
+
+
+        Band as a share of |step|.
+
+
+    abs_band : float
+
+
+        Smallest band.
+
+
+    t_stop : float, optional
+
+
+        End of the window, s.
+
+
     """
     t = np.asarray(t, dtype=float)
     e = np.asarray(e, dtype=float)
@@ -94,12 +205,90 @@ def settling_time(t, e, t_end, step, frac=0.02, abs_band=0.0, t_stop=None):
     return float(tw[last + 1] - t_end)
 
 
-def fit_fundamental(t, y, freq, settle=0.0):
+def steady_state_error(t, e, freq, from_period=1) -> float:
+    """Steady-state peak error of a periodic run: max |e| over the samples
+    from ``from_period`` whole periods of ``freq`` on (default: from the
+    second period, leaving out the start transient).  NaN if the run is
+    shorter.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    t : array
+
+
+        Sample times, s.
+
+
+    e : array
+
+
+        Tracking error.
+
+
+    freq : float
+
+
+        Frequency of the periodic reference, Hz.
+
+
+    from_period : int
+
+
+        Whole periods left out at the start.
+
+
+    """
+    t = np.asarray(t, dtype=float)
+    e = np.asarray(e, dtype=float)
+    m = _window(t, from_period / float(freq))
+    return float(np.max(np.abs(e[m]))) if np.any(m) else math.nan
+
+
+def fit_fundamental(t, y, freq, settle=0.0) -> tuple:
     """(offset, amplitude, phase rad) of y ~ offset + amp*sin(2 pi f t + phase).
 
     Least squares over the largest whole number of periods that starts at
     or after ``settle`` and ends at the last sample.  NaNs if less than one
     period is available.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    t : array
+
+
+        Sample times, s.
+
+
+    y : array
+
+
+        Signal.
+
+
+    freq : float
+
+
+        Known frequency, Hz.
+
+
+    settle : float
+
+
+        Leave out the samples before it, s.
+
+
     """
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -120,8 +309,42 @@ def fit_fundamental(t, y, freq, settle=0.0):
     return float(a), float(math.hypot(b, c)), float(math.atan2(c, b))
 
 
-def amplitude_phase(t, y, y_ref, freq, settle=0.0):
-    """(amplitude ratio, phase lag deg) of y against y_ref at the frequency freq."""
+def amplitude_phase(t, y, y_ref, freq, settle=0.0) -> tuple:
+    """(amplitude ratio, phase lag deg) of y against y_ref at the frequency freq.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    t : array
+
+
+        Sample times, s.
+
+
+    y, y_ref : array
+
+
+        Output and reference.
+
+
+    freq : float
+
+
+        Frequency, Hz.
+
+
+    settle : float
+
+
+        Leave out the samples before it, s.
+
+
+    """
     _, ay, py = fit_fundamental(t, y, freq, settle)
     _, ar, pr = fit_fundamental(t, y_ref, freq, settle)
     if not (ar > 0):
@@ -139,18 +362,40 @@ def _is_force(scenario):
     return scenario.trajectory == "force_sine"
 
 
-def applicable(name, scenario):
-    """Whether metric ``name`` applies to ``scenario`` (else evaluate gives None)."""
+def applicable(name, scenario) -> bool:
+    """Whether metric ``name`` applies to ``scenario`` (else evaluate gives None).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    name : str
+
+
+        A metric of :data:`METRICS`.
+
+
+    scenario : Scenario
+
+
+        The scenario.
+
+
+    """
     if name not in METRICS:
         raise KeyError(f"unknown metric '{name}' (known: {', '.join(METRICS)})")
     if name == "settling_time":
         return scenario.trajectory == "moves" and bool(scenario.spec.get("moves"))
-    if name in ("amplitude_ratio", "phase_lag"):
+    if name in ("amplitude_ratio", "phase_lag", "steady_peak_error"):
         return scenario.trajectory in ("sine", "force_sine")
     return True
 
 
-def evaluate(rec, scenario, names, settle=None, band_frac=0.02, abs_band=0.0):
+def evaluate(rec, scenario, names, settle=None, band_frac=0.02, abs_band=0.0) -> dict:
     """Metrics ``names`` of one closed-loop record of ``scenario``: {name: value|None}.
 
     ``settle`` (s): samples before it are left out of peak/RMS errors and of
@@ -159,6 +404,45 @@ def evaluate(rec, scenario, names, settle=None, band_frac=0.02, abs_band=0.0):
     the start of the next move (or the end), over the moves that end inside
     the record.  A metric that does not apply to the scenario (or to a
     record too short for it) is None.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    rec : array
+
+
+        A closed-loop record (hydroservo.closed_loop.COLUMNS).
+
+
+    scenario : Scenario
+
+
+        Its scenario.
+
+
+    names : sequence of str
+
+
+        Metrics of :data:`METRICS`.
+
+
+    settle : float, optional
+
+
+        See above, s.
+
+
+    band_frac, abs_band : float
+
+
+        Settling band (share of the step, smallest band).
+
+
     """
     rec = np.asarray(rec, dtype=float)
     t = rec[:, COL["time"]]
@@ -178,6 +462,8 @@ def evaluate(rec, scenario, names, settle=None, band_frac=0.02, abs_band=0.0):
             out[name] = peak_error(e, t, t0)
         elif name == "rms_error":
             out[name] = rms_error(e, t, t0)
+        elif name == "steady_peak_error":
+            out[name] = steady_state_error(t, e, freq)
         elif name in ("peak_force_error", "rms_force_error"):
             eF = rec[:, COL["F"]] - rec[:, COL["F_ref"]] if _is_force(scenario) \
                 else rec[:, COL["F"]] - rec[:, COL["F_d"]]

@@ -5,14 +5,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from bench.sweep import batch
-from bench import metrics
-from bench.experiment.scenarios import get_scenario
 from hydroservo import closed_loop
 from hydroservo import controller as ctl
 from hydroservo.errors import ParameterError
 from hydroservo.parameters import PLANT_INDEX
+
+from bench import metrics
+from bench.experiment.scenarios import get_scenario
+from bench.sweep import batch
 
 C = 3.4e-7
 CASES = [

@@ -3,13 +3,13 @@ import json
 
 import numpy as np
 import pytest
-
-from bench.verify import reference
 from hydroservo import plant
 from hydroservo.friction import mode_at_rest
 from hydroservo.parameters import A1, A2, STROKE
 from hydroservo.rig import nominal_rig
 from hydroservo.trajectory import sample
+
+from bench.verify import reference
 
 CASES = reference.cases()
 MAX_BYTES = 1_000_000
@@ -81,7 +81,7 @@ def test_end_stop_clamps(P):
     assert stats.events["end_stop"] == 1
     assert yr[0] == s and yr[1] == 0.0 and mr == 0
     yc, mc = y.copy(), 1
-    for k in range(30):
+    for _ in range(30):
         yc, mc = _core_period(yc, mc, 1.0, P)
     assert yc[0] == s and mc == 0
     assert np.max(np.abs(yr[2:] - yc[2:])) < 10.0

@@ -7,11 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from bench.verify import check, reference
-from bench.verify import tube
 from hydroservo import closed_loop
 from hydroservo.rig import nominal_rig
+
+from bench.verify import check, reference, tube
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The FMUs of build_fmus.py (BENCH_FMU_DIR overrides, e.g. for a private build).
@@ -211,6 +210,7 @@ def test_fmu_run_passes_fast_subset():
 def test_check_command_fails_on_a_wrong_reference(tmp_path, capsys):
     """A reference whose p1 is off by 5 kPa: the check reports it and exits 1."""
     import shutil
+
     from bench.cli import main
     name = "force_sine_20hz"
     for suffix in ("_ref.csv", "_ref.opt", "_ref.json"):

@@ -64,11 +64,11 @@ def fingerprints(fmu_dir=None, me_fmu=None, quick=False, log=print) -> dict:
     log : callable
         Progress messages.
     """
+    from bench.benchmarks import perf
+    from bench.experiment.scenarios import get_scenario
     from bench.fmi import master
     from bench.verify import reference as ref
     from bench.verify import tube
-    from bench.benchmarks import perf
-    from bench.experiment.scenarios import get_scenario
 
     out = {}
     names = ref.stored_references()

@@ -23,7 +23,6 @@ import time
 from dataclasses import replace
 
 import numpy as np
-
 from hydroservo import controller as ctl
 from hydroservo import trajectory as traj
 from hydroservo.closed_loop import simulate

@@ -27,9 +27,8 @@ def run(args):
 
     from hydroservo.errors import BenchError
 
-    from bench.verify import check
+    from bench.verify import check, tube
     from bench.verify import reference as refmod
-    from bench.verify import tube
 
     directory = Path(args.dir) if args.dir else refmod.REFERENCE_DIR
     names = check.select(directory, args.only, args.fast)

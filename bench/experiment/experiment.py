@@ -16,7 +16,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-
 from hydroservo import controller as ctl
 from hydroservo.errors import BenchError, ParameterError
 from hydroservo.plant import check_plant_parameters, substeps
@@ -109,7 +108,7 @@ class Experiment:
         return out
 
 
-def resolve_scenario(scenario, scenario_file=None):
+def resolve_scenario(scenario, scenario_file=None) -> object:
     """A :class:`~bench.experiment.scenarios.Scenario` from a name or a Scenario.
 
     Parameters

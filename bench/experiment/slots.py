@@ -26,8 +26,7 @@ from collections import namedtuple
 from hydroservo import controller as ctl
 from hydroservo import parameters as _parameters
 from hydroservo import trajectory as traj
-from hydroservo.parameters import (A1, A2, EFFECTS_OFF, FC_NEG, FC_POS, PLANT_PARAMETERS,
-                                   STROKE, U_MAX, VISCOUS)
+from hydroservo.parameters import A1, A2, EFFECTS_OFF, FC_NEG, FC_POS, PLANT_PARAMETERS, STROKE, U_MAX, VISCOUS
 
 __all__ = ["Slot", "PLANT_RIG_KEYS", "PLANT_NUMERICS", "PLANT_INITIAL", "MODEL_COPY",
            "MODEL_SLOTS", "GAIN_SLOTS", "CONTROLLER_SLOTS", "TRAJECTORY_SLOTS",

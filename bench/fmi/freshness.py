@@ -29,14 +29,12 @@ def _sources():
 
 
 def _import_builder():
-    import importlib.util
-    path = ROOT / "build_fmus.py"
-    if not path.is_file():
+    """The build package (fmubuild: build, is_fresh, source_digest), or None."""
+    try:
+        import fmubuild
+    except ImportError:
         return None
-    spec = importlib.util.spec_from_file_location("build_fmus", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return fmubuild
 
 
 def _built_digest(fmu):
@@ -48,9 +46,37 @@ def _built_digest(fmu):
         return None
 
 
-def stale_fmus(fmu_dir=None, names=FMU_NAMES, builder=None):
+def stale_fmus(fmu_dir=None, names=FMU_NAMES, builder=None) -> list:
     """Names of the FMUs that are missing or out of date with their sources:
-    by build_fmus.py's source digest when it is there, else by file times."""
+    by build_fmus.py's source digest when it is there, else by file times.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    fmu_dir : path, optional
+
+
+        Directory of the FMUs (default build/fmus).
+
+
+    names : sequence of str
+
+
+        The models to check.
+
+
+    builder : module, optional
+
+
+        The build package (``is_fresh``/``source_digest``); None: by file times.
+
+
+    """
     d = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
     digest = getattr(builder, "source_digest", None)
     is_fresh = getattr(builder, "is_fresh", None)
@@ -74,12 +100,39 @@ def stale_fmus(fmu_dir=None, names=FMU_NAMES, builder=None):
     return out
 
 
-def ensure_fmus(fmu_dir=None, names=FMU_NAMES, log=print):
+def ensure_fmus(fmu_dir=None, names=FMU_NAMES, log=print) -> Path:
     """The FMU directory, after building (build_fmus.py at the repository root)
     the FMUs that are missing or stale there.
 
     Only the default build directory is (re)built; an explicitly given
     directory is used as it is (it must hold the FMUs).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    fmu_dir : path, optional
+
+
+        Directory of the FMUs (default build/fmus, rebuilt when stale).
+
+
+    names : sequence of str
+
+
+        The models needed.
+
+
+    log : callable
+
+
+        Progress messages.
+
+
     """
     d = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
     if fmu_dir is not None and d.resolve() != DEFAULT_FMU_DIR.resolve():

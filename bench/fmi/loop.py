@@ -26,12 +26,10 @@ it declares (by contract name); the others are listed in the record's
 import time as _time
 
 import numpy as np
-
 from hydroservo import trajectory as traj
 
 from bench.experiment import slots
-from bench.experiment.experiment import (CONTROLLER_IO, PLANT_OUTPUTS, Experiment, Record,
-                                         experiment)
+from bench.experiment.experiment import CONTROLLER_IO, PLANT_OUTPUTS, Experiment, Record, experiment
 from bench.fmi.unit import FmuUnit, fmu_path
 from bench.schemes import drivers
 from bench.schemes.fmu import FmuController, FmuPlant, FmuSource, fmu_layout

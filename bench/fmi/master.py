@@ -17,13 +17,21 @@ The master was split (issue 13) into:
 
 Import from those modules in new code; the names stay importable here.
 """
-from bench.experiment.experiment import (CONTROLLER_FMU, CONTROLLER_IO, FMU_COLUMNS,  # noqa: F401
-                                         PLANT_OUTPUTS, Experiment, Record, compare, experiment,
-                                         initial_mode, run_in_process, tracking_errors)
-from bench.experiment.slots import (controller_parameters, plant_parameters,  # noqa: F401
-                                    trajectory_parameters)
-from bench.fmi.freshness import (DEFAULT_FMU_DIR, FMU_NAMES, ROOT, ensure_fmus,  # noqa: F401
-                                 stale_fmus)
+from bench.experiment.experiment import (  # noqa: F401
+                                         CONTROLLER_FMU,
+                                         CONTROLLER_IO,
+                                         FMU_COLUMNS,
+                                         PLANT_OUTPUTS,
+                                         Experiment,
+                                         Record,
+                                         compare,
+                                         experiment,
+                                         initial_mode,
+                                         run_in_process,
+                                         tracking_errors,
+)
+from bench.experiment.slots import controller_parameters, plant_parameters, trajectory_parameters  # noqa: F401
+from bench.fmi.freshness import DEFAULT_FMU_DIR, FMU_NAMES, ROOT, ensure_fmus, stale_fmus  # noqa: F401
 from bench.fmi.loop import MASTER_SCHEME, TRAJ_OUTPUTS, FmuLoop, open_units, run_fmus  # noqa: F401
 from bench.fmi.unit import FmuUnit, fmu_path, load_fmu  # noqa: F401
 

@@ -37,7 +37,16 @@ def _cleanup():
 atexit.register(_cleanup)
 
 
-def fmu_path(name, fmu_dir=None):
+def fmu_path(name: str, fmu_dir=None) -> Path:
+    """The bench's FMU ``name`` in ``fmu_dir``; a BenchError when it is not there.
+
+    Parameters
+    ----------
+    name : str
+        Model name (``Trajectory``, ``HydraulicPlant`` ...).
+    fmu_dir : path, optional
+        Directory of the FMUs (default build/fmus).
+    """
     d = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
     p = d / f"{name}.fmu"
     if not p.is_file():
@@ -45,8 +54,24 @@ def fmu_path(name, fmu_dir=None):
     return p
 
 
-def load_fmu(path):
-    """(unzipdir, model description) of an FMU, extracted once per process."""
+def load_fmu(path) -> tuple:
+    """(unzipdir, model description) of an FMU, extracted once per process.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    path : path
+
+
+        The .fmu file.
+
+
+    """
     from fmpy import extract, read_model_description
     path = Path(path).resolve()
     st = path.stat()
@@ -126,9 +151,13 @@ class FmuUnit:
         plug_in : bool
             A user's FMU (messages name the variable contract).
         """
-        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                               fmi2CallbackFunctions)
         from fmpy import calloc, free
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+        )
         from fmpy.logging import addLoggerProxy
 
         self.name = name
@@ -233,7 +262,16 @@ class FmuUnit:
                                  f"'{unit}' (docs/INTERFACES.md)")
         del units
 
-    def vr_array(self, names, causality=None):
+    def vr_array(self, names, causality=None) -> tuple:
+        """(ctypes array of value references, count) of contract names.
+
+        Parameters
+        ----------
+        names : sequence of str
+            Contract names (after the ``rename`` map).
+        causality : tuple of str, optional
+            Accepted causalities.
+        """
         vrs = [self.var(n, causality).valueReference for n in names]
         arr = (ctypes.c_uint * len(vrs))(*vrs)
         return arr, len(vrs)
@@ -274,17 +312,31 @@ class FmuUnit:
         except Exception as exc:
             raise self._error("setting parameters", getattr(exc, "status", 3)) from None
 
-    def setup(self, stop_time):
-        """fmi2SetupExperiment (start 0, the experiment's stop time)."""
+    def setup(self, stop_time) -> None:
+        """fmi2SetupExperiment (start 0, the experiment's stop time).
+
+        Parameters
+        ----------
+        stop_time : float
+            The experiment's stop time, s.
+        """
         try:
             self.fmu.setupExperiment(startTime=0.0, stopTime=stop_time)
         except Exception as exc:
             raise self._error("fmi2SetupExperiment", getattr(exc, "status", 3)) from None
         self.set_up = True
 
-    def initialize(self, Ts=None, stop_time=None):
+    def initialize(self, Ts=None, stop_time=None) -> None:
         """Enter and exit initialization mode (the FMU applies its parameters),
-        after fmi2SetupExperiment(0, stop_time) if :meth:`setup` was not called."""
+        after fmi2SetupExperiment(0, stop_time) if :meth:`setup` was not called.
+
+        Parameters
+        ----------
+        Ts : float, optional
+            Unused (the FMUs take the step from doStep).
+        stop_time : float, optional
+            Stop time for fmi2SetupExperiment when :meth:`setup` was not called.
+        """
         if not getattr(self, "set_up", False):
             self.setup(stop_time)
         try:
@@ -298,8 +350,18 @@ class FmuUnit:
             raise self._error("initialization", max(m[0] for m in self.log))
 
     # -- errors
-    def fail(self, status, what, t=None):
-        """Status of a raw call: warnings are kept, anything worse raises."""
+    def fail(self, status: int, what: str, t=None) -> None:
+        """Status of a raw call: warnings are kept, anything worse raises.
+
+        Parameters
+        ----------
+        status : int
+            The FMI status.
+        what : str
+            The call, for the message.
+        t : float, optional
+            The time of the call, s.
+        """
         self.status = max(self.status, status)
         if status <= 1:
             return
@@ -317,11 +379,12 @@ class FmuUnit:
             cls = ParameterError if "initialization" in what or "parameters" in what else BenchError
         return cls(f"FMU {self.name} ({STATUS_NAMES.get(status, status)} in {what}): {msg}")
 
-    def warnings(self):
+    def warnings(self) -> list:
+        """The warning messages the FMU logged."""
         return [m for s, _, m in self.log if s == 1]
 
     # -- teardown
-    def close(self):
+    def close(self) -> None:
         """Terminate (unless the FMU failed fatally) and free the instance."""
         if _LOG_SINK.get(self.instance_name) is self:
             del _LOG_SINK[self.instance_name]

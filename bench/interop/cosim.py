@@ -17,14 +17,12 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import numpy as np
-
 from hydroservo.errors import BenchError
 
-from bench.experiment.experiment import (CONTROLLER_IO, PLANT_OUTPUTS, Record, compare,
-                                         initial_mode)
+from bench.experiment.experiment import CONTROLLER_IO, PLANT_OUTPUTS, Record, compare, initial_mode
 from bench.fmi.loop import TRAJ_OUTPUTS, FmuLoop
-from bench.schemes import drivers
 from bench.interop.ssp import PARAMETER_SET, STEP_NS, _q, experiment_of
+from bench.schemes import drivers
 
 __all__ = ["JACOBI_SCHEME", "CLOCKS", "step_times", "run_jacobi", "run_libcosim",
            "libcosim_record", "ecos_record", "relative_difference", "trace_of",
@@ -96,13 +94,35 @@ def _extract_ssp(path, into):
     return Path(into)
 
 
-def run_libcosim(ssp, n=None):
+def run_libcosim(ssp, n=None) -> tuple:
     """Run an SSP file in libcosim (libcosimpy) and record every output of
     every component at every step.  Returns ({component: {variable: array}},
     times); row k is the state after initialisation (k = 0) or after k steps,
     except that the outputs of a doStep at t_k are filed in row k (see
     :func:`libcosim_record`).  ``n``: number of samples (default from the
-    DefaultExperiment's stop time)."""
+    DefaultExperiment's stop time).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    ssp : path
+
+
+        The SSP file.
+
+
+    n : int, optional
+
+
+        Number of samples (default from the DefaultExperiment's stop time).
+
+
+    """
     from libcosimpy.CosimEnums import CosimVariableCausality, CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
@@ -153,6 +173,7 @@ def _real_samples(obs, slave, vr, count):
     zero step numbers, which drops one sample when step 0 is among them; this
     calls libcosimc directly and keeps the count it returns.)"""
     from ctypes import POINTER, c_double, c_int, c_int64, c_size_t, c_uint32
+
     from libcosimpy._internal import libcosimc, wrap_function
     from libcosimpy.CosimObserver import CosimObserver
     f = wrap_function(lib=libcosimc(), funcname="cosim_observer_slave_get_real_samples",
@@ -166,14 +187,36 @@ def _real_samples(obs, slave, vr, count):
     return (np.array(vals[:got]), np.array(steps[:got]), np.array(tps[:got]) / 1e9)
 
 
-def libcosim_record(ssp, exp):
+def libcosim_record(ssp, exp) -> Record:
     """A :class:`bench.fmi.master.Record` (the layout of :func:`run_jacobi`) from a
     libcosim run of the SSP written for ``exp``.
 
     libcosim's observer samples every output after initialisation (step 0,
     t_0) and after every step k (t_k+1).  Row k takes the plant's and the
     trajectory's outputs observed at t_k and the controller's outputs
-    observed after its doStep at t_k (observed at t_k+1)."""
+    observed after its doStep at t_k (observed at t_k+1).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    ssp : path
+
+
+        The SSP file.
+
+
+    exp : Experiment
+
+
+        The experiment it was written for.
+
+
+    """
     res, steps, times = run_libcosim(ssp, exp.n)
     n = exp.n
     if steps is None or len(steps) < n + 1:
@@ -196,11 +239,33 @@ def libcosim_record(ssp, exp):
     return Record(cols, data, meta)
 
 
-def ecos_record(ssp, exp):
+def ecos_record(ssp, exp) -> Record:
     """A :class:`bench.fmi.master.Record` (the layout of :func:`run_jacobi`) from an
     Ecos (ecospy) run of the SSP written for ``exp``: init with the parameter
     set :data:`PARAMETER_SET`, then n single steps, reading every output
-    after each (the controller's outputs of the step at t_k go to row k)."""
+    after each (the controller's outputs of the step at t_k go to row k).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    ssp : path
+
+
+        The SSP file.
+
+
+    exp : Experiment
+
+
+        The experiment it was written for.
+
+
+    """
     from ecospy.EcosSimulation import EcosSimulation
 
     n = exp.n
@@ -235,16 +300,60 @@ def ecos_record(ssp, exp):
     return Record(cols, data, meta)
 
 
-def relative_difference(a, b, columns=None, rows=None):
-    """{column: max |a - b| / max(|a|, |b|)} (bench.experiment.experiment.compare) over ``rows``."""
+def relative_difference(a, b, columns=None, rows=None) -> dict:
+    """{column: max |a - b| / max(|a|, |b|)} (bench.experiment.experiment.compare) over ``rows``.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    a, b : Record
+
+
+        The records.
+
+
+    columns : sequence of str, optional
+
+
+        Columns (default: the common ones).
+
+
+    rows : slice or index array, optional
+
+
+        Rows to compare (default all).
+
+
+    """
     if rows is not None:
         a = Record(a.columns, a.data[rows], a.meta)
         b = Record(b.columns, b.data[rows], b.meta)
     return compare(a, b, columns)
 
 
-def trace_of(record):
-    """{name: array} with time and the stored reference variables (for bench.verify.tube)."""
+def trace_of(record) -> dict:
+    """{name: array} with time and the stored reference variables (for bench.verify.tube).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    record : Record
+
+
+        A run's record.
+
+
+    """
     return {"time": np.asarray(record["time"]),
             **{v: np.asarray(record[v]) for v in ("x", "v", "p1", "p2", "F", "u")}}
 
@@ -288,6 +397,34 @@ def jacobi_reference(scenario, controller=None, rig=None, rtol=None, atol=None) 
 
 def tube_check(trace: dict, ref_trace: dict, name: str = "jacobi") -> list:
     """csv-compare tube checks (bench.verify.tube.compare_traces) of a trace against a
-    reference given as ``{name: array}``: list of TubeResult."""
+    reference given as ``{name: array}``: list of TubeResult.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    trace : dict
+
+
+        The candidate ``{name: array}``.
+
+
+    ref_trace : dict
+
+
+        The reference ``{name: array}``.
+
+
+    name : str
+
+
+        A label (unused by the check).
+
+
+    """
     from bench.verify import tube
     return tube.compare_traces(ref_trace, trace, ("x", "v", "p1", "p2", "F", "u"))

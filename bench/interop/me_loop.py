@@ -12,13 +12,13 @@ import shutil
 
 from hydroservo.errors import BenchError
 
+from bench.experiment import slots
 from bench.experiment.experiment import CONTROLLER_IO, PLANT_OUTPUTS, Record
 from bench.fmi.loop import MASTER_SCHEME, TRAJ_OUTPUTS, open_units
 from bench.interop.ssp import experiment_of
 from bench.schemes import core, drivers
 from bench.schemes.fmu import FmuController, FmuSource, fmu_layout
 from bench.schemes.me import MePlant, event_iteration
-from bench.experiment import slots
 
 __all__ = ["run_me_loop"]
 

@@ -101,16 +101,38 @@ for _p, _u in NS.items():
 
 
 # --------------------------------------------------------------------------- system
-def components(exp):
+def components(exp) -> list:
     """[(component name, model, {parameter: value})] of the experiment, in the
-    order the bench steps them (trajectory, controller, plant)."""
+    order the bench steps them (trajectory, controller, plant).
+
+    Parameters
+    ----------
+    exp : Experiment
+        The experiment.
+    """
     return [("Trajectory", "Trajectory", slots.trajectory_parameters(exp)),
             (exp.controller_fmu, exp.controller_fmu, slots.controller_parameters(exp)),
             ("HydraulicPlant", "HydraulicPlant", slots.plant_parameters(exp))]
 
 
-def connections(exp):
-    """[(start element, start connector, end element, end connector)]."""
+def connections(exp) -> list:
+    """[(start element, start connector, end element, end connector)].
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    exp : Experiment
+
+
+        The experiment.
+
+
+    """
     ctrl = exp.controller_fmu
     ins, _ = CONTROLLER_IO[ctrl]
     out = []
@@ -127,9 +149,37 @@ def _model_variables(fmu):
     return {v.name: v for v in md.modelVariables}
 
 
-def system_description(exp, fmus, name=None):
+def system_description(exp, fmus, name=None) -> bytes:
     """The SystemStructure.ssd of the experiment (bytes); ``fmus`` maps a model
-    name to its FMU file (read for the variables' types and units)."""
+    name to its FMU file (read for the variables' types and units).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    exp : Experiment
+
+
+        The experiment.
+
+
+    fmus : dict
+
+
+        ``{model: FMU file}`` (read for the variables' types and units).
+
+
+    name : str, optional
+
+
+        System name (default: the scenario's).
+
+
+    """
     name = name or exp.scenario.name
     stop = (exp.n - 1) * exp.Ts
     root = ET.Element(_q("ssd", "SystemStructureDescription"), {"version": "1.0", "name": name})
@@ -146,7 +196,7 @@ def system_description(exp, fmus, name=None):
         cons = ET.SubElement(el, _q("ssd", "Connectors"))
         used = [c for c in conns if c[0] == comp or c[2] == comp]
         names = []
-        for a, ac, b, bc in used:
+        for _a, ac, b, bc in used:
             names.append((bc, "input") if b == comp else (ac, "output"))
         # every output of the FMU is a connector (recorded by the importers)
         names += [(v.name, "output") for v in variables.values()
@@ -191,9 +241,43 @@ def system_description(exp, fmus, name=None):
 
 
 def write_ssp(scenario, out, rig=None, controller=None, friction=None, duration=None,
-              fmu_dir=None):
+              fmu_dir=None) -> tuple:
     """Write the SSP of a scenario (a name, Scenario or Experiment) to ``out``;
-    returns (path, Experiment)."""
+    returns (path, Experiment).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    scenario : str, Scenario or Experiment
+
+
+        What to run.
+
+
+    out : path
+
+
+        The SSP file to write.
+
+
+    rig, controller, friction, duration
+
+
+        As :func:`bench.experiment.experiment.experiment`.
+
+
+    fmu_dir : path, optional
+
+
+        Directory of the FMUs (default build/fmus, built when stale).
+
+
+    """
     exp = experiment_of(scenario, rig, controller, friction, duration)
     if abs(exp.Ts * 1e9 - round(exp.Ts * 1e9)) > 1e-6:
         raise BenchError(f"Ts = {exp.Ts!r} s is not a whole number of nanoseconds (libcosim)")

@@ -14,7 +14,6 @@ when present, ``x_true, p1_true, p2_true, mode``, the controller's ``u``
 and, when present, ``v_est, F_d, a_est``.
 """
 import numpy as np
-
 from hydroservo import controller as ctl
 from hydroservo import trajectory as traj
 from hydroservo.parameters import A1, A2

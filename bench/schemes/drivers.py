@@ -94,7 +94,7 @@ class Bus:
         return np.ascontiguousarray(self.work[:self.n, [self.col[c] for c in columns]])
 
 
-def uniform_clock(n: int, Ts: float):
+def uniform_clock(n: int, Ts: float) -> tuple:
     """(t_k = k*Ts, h_k = Ts) for k < n: the bench's clock.
 
     Parameters
@@ -107,7 +107,7 @@ def uniform_clock(n: int, Ts: float):
     return [k * Ts for k in range(n)], [Ts] * n
 
 
-def libcosim_clock(n: int, Ts: float):
+def libcosim_clock(n: int, Ts: float) -> tuple:
     """libcosim's (t_k, h_k): integer nanoseconds, t_k = (k*Ts_ns)/1e9, h_k = t_k+1 - t_k.
 
     Parameters
@@ -122,7 +122,7 @@ def libcosim_clock(n: int, Ts: float):
     return t[:n], [b - a for a, b in zip(t[:-1], t[1:])]
 
 
-def ecos_clock(n: int, Ts: float):
+def ecos_clock(n: int, Ts: float) -> tuple:
     """Ecos's (t_k, h_k): t_k+1 = t_k + Ts accumulated in double, h = Ts.
 
     Parameters

@@ -11,7 +11,6 @@ converged, enterContinuousTimeMode, solver restart.
 import math
 
 import numpy as np
-
 from hydroservo.errors import BenchError
 
 __all__ = ["NoInput", "MePlant", "event_iteration"]

@@ -20,12 +20,11 @@ steps it in the master schemes (bench.verify.reference, bench.interop.ssp).
 import math
 
 import numpy as np
-from scipy.integrate import solve_ivp
-
 from hydroservo import plant
 from hydroservo.errors import TraceError
 from hydroservo.friction import mode_at_rest, stick_band
 from hydroservo.parameters import A1, A2, STROKE, U_MAX
+from scipy.integrate import solve_ivp
 
 __all__ = ["METHOD", "RTOL", "ATOL", "SolverStats", "integrate_period"]
 

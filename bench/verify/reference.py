@@ -43,7 +43,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
 from hydroservo import closed_loop, plant
 from hydroservo.errors import ScenarioError, TraceError
 from hydroservo.friction import mode_at_rest
@@ -127,7 +126,7 @@ class Case:
         return any(float(spec.get(k, 0.0)) != 0.0 for k in ("u_off", "u_amp", "u_prbs"))
 
 
-def cases():
+def cases() -> dict:
     """All reference cases by name: every scenario with its default controller,
     and P-controller variants (``<name>_p``) of the step and path scenarios."""
     out = {}
@@ -138,7 +137,14 @@ def cases():
     return out
 
 
-def get_case(name):
+def get_case(name: str) -> Case:
+    """The reference case ``name``; a ScenarioError lists the known names otherwise.
+
+    Parameters
+    ----------
+    name : str
+        A scenario name, or ``<name>_p`` for a P-controller variant.
+    """
     allc = cases()
     if name not in allc:
         raise ScenarioError(f"unknown reference '{name}'; known: {', '.join(allc)}")
@@ -147,7 +153,7 @@ def get_case(name):
 
 # ----------------------------------------------------------------------------- solver
 def solve_reference(P, Pc, Pt, y0, mode0, n: int, Ts: float, rtol: float = RTOL, atol=ATOL,
-                    method: str = METHOD, progress=None, stats=None, scheme: str = "gauss-seidel"):
+                    method: str = METHOD, progress=None, stats=None, scheme: str = "gauss-seidel") -> np.ndarray:
     """The closed loop of n samples on the reference solver: record (n, len(COLUMNS)).
 
     Same master scheme and columns as hydroservo.closed_loop.simulate (sensors
@@ -185,15 +191,53 @@ def solve_reference(P, Pc, Pt, y0, mode0, n: int, Ts: float, rtol: float = RTOL,
     return bus.work[:n].copy()
 
 
-def run_rk4(setup):
-    """The same case on the core's RK4 closed loop (closed_loop.simulate)."""
+def run_rk4(setup) -> np.ndarray:
+    """The same case on the core's RK4 closed loop (closed_loop.simulate).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    setup : dict
+
+
+        The case's vectors (:meth:`Case.setup`).
+
+
+    """
     return closed_loop.simulate(setup["P"], setup["Pc"], setup["Pt"], setup["y0"], setup["mode0"],
                                 setup["n"], setup["Ts"], setup["n_sub"])
 
 
-def compare_records(rec_ref, rec_other):
+def compare_records(rec_ref, rec_other) -> dict:
     """Max |difference| of x, v, p1, p2, F, u between a reference record and a
-    closed_loop record (or another reference record)."""
+    closed_loop record (or another reference record).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    rec_ref : array
+
+
+        A reference record (:data:`COLUMNS`).
+
+
+    rec_other : array
+
+
+        A closed_loop record (hydroservo.closed_loop.COLUMNS).
+
+
+    """
     out = {}
     for var, col in RECORD_COLUMN.items():
         a = rec_ref[:, _C[col]]
@@ -241,8 +285,54 @@ def paths(name: str, directory=REFERENCE_DIR) -> dict:
 _paths = paths  # the old private name
 
 
-def write_reference(name, rec, setup, case, directory=REFERENCE_DIR, extra=None):
-    """Write the fmi-cross-check files of one reference record."""
+def write_reference(name, rec, setup, case, directory=REFERENCE_DIR, extra=None) -> dict:
+    """Write the fmi-cross-check files of one reference record.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    name : str
+
+
+        Reference name.
+
+
+    rec : array
+
+
+        The reference record.
+
+
+    setup : dict
+
+
+        The case's vectors.
+
+
+    case : Case
+
+
+        The case.
+
+
+    directory : path
+
+
+        Reference directory.
+
+
+    extra : dict, optional
+
+
+        More metadata for the JSON file.
+
+
+    """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     p = _paths(name, directory)
@@ -277,7 +367,7 @@ def write_reference(name, rec, setup, case, directory=REFERENCE_DIR, extra=None)
         input_file=p["inp"].name if case.has_input else None,
         scenario_spec=_jsonable(case.scenario.spec),
         fingerprint=case.fingerprint(setup),
-        generated=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        generated=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
     )
     if extra:
         meta.update(extra)
@@ -295,9 +385,31 @@ def _jsonable(obj):
     return obj
 
 
-def is_stale(ref, case=None):
+def is_stale(ref, case=None) -> bool:
     """True when the stored reference was computed for other inputs than the
-    current scenario/controller/rig give (its fingerprint differs)."""
+    current scenario/controller/rig give (its fingerprint differs).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    ref : Reference
+
+
+        A stored reference.
+
+
+    case : Case, optional
+
+
+        Its case (default: by name).
+
+
+    """
     case = get_case(ref.name) if case is None else case
     return ref.meta.get("fingerprint") != case.fingerprint()
 
@@ -315,8 +427,24 @@ def _scipy_version():
     return scipy.__version__
 
 
-def read_opt(path):
-    """The key, value pairs of a fmi-cross-check .opt file (values as float)."""
+def read_opt(path) -> dict:
+    """The key, value pairs of a fmi-cross-check .opt file (values as float).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    path : path
+
+
+        The .opt file.
+
+
+    """
     out = {}
     for line in Path(path).read_text(encoding="utf-8").splitlines():
         if not line.strip():
@@ -326,8 +454,24 @@ def read_opt(path):
     return out
 
 
-def read_csv(path):
-    """A CSV trace with a quoted header: {column: array}."""
+def read_csv(path) -> dict:
+    """A CSV trace with a quoted header: {column: array}.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    path : path
+
+
+        The CSV file.
+
+
+    """
     path = Path(path)
     with path.open(encoding="utf-8") as fh:
         header = fh.readline()
@@ -338,8 +482,30 @@ def read_csv(path):
     return {n: arr[:, i] for i, n in enumerate(names)}
 
 
-def load_reference(name, directory=REFERENCE_DIR):
-    """The stored reference ``name``; TraceError if it is missing or inconsistent."""
+def load_reference(name, directory=REFERENCE_DIR) -> Reference:
+    """The stored reference ``name``; TraceError if it is missing or inconsistent.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    name : str
+
+
+        Reference name.
+
+
+    directory : path
+
+
+        Reference directory.
+
+
+    """
     p = _paths(name, directory)
     if not p["csv"].exists():
         raise TraceError(f"no stored reference '{name}' in {directory} "
@@ -356,8 +522,24 @@ def load_reference(name, directory=REFERENCE_DIR):
     return Reference(name, data, opt, meta, p["csv"])
 
 
-def stored_references(directory=REFERENCE_DIR):
-    """Names of the stored references (files ``*_ref.csv``), sorted."""
+def stored_references(directory=REFERENCE_DIR) -> list:
+    """Names of the stored references (files ``*_ref.csv``), sorted.
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    directory : path
+
+
+        Reference directory.
+
+
+    """
     d = Path(directory)
     if not d.exists():
         return []
@@ -377,10 +559,44 @@ def _stored(rec, columns):
     return {v: rec[:, columns.index(RECORD_COLUMN[v])] for v in STORED}
 
 
-def first_divergence(ref_vars, a_vars, b_vars, time, fraction=HORIZON_FRACTION):
+def first_divergence(ref_vars, a_vars, b_vars, time, fraction=HORIZON_FRACTION) -> tuple:
     """First time at which traces a and b differ by more than ``fraction`` of
     the tube half-width of the reference, in any stored variable (None: never).
-    Returns (time, variable)."""
+    Returns (time, variable).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    ref_vars : dict
+
+
+        The reference's stored variables (for the tube widths).
+
+
+    a_vars, b_vars : dict
+
+
+        The two solutions compared.
+
+
+    time : array
+
+
+        Their common time base, s.
+
+
+    fraction : float
+
+
+        Share of the tube half-width that counts as parting.
+
+
+    """
     best = (None, None)
     for v in STORED:
         dy = REL_TOL * float(np.ptp(ref_vars[v])) + FLOORS[v]
@@ -392,7 +608,7 @@ def first_divergence(ref_vars, a_vars, b_vars, time, fraction=HORIZON_FRACTION):
     return best
 
 
-def predictability(setup, rec, rk4=None):
+def predictability(setup, rec, rk4=None) -> dict:
     """How long the loop is reproducible by numerical integration at all.
 
     Compares two pairs of independent solutions: the reference against a
@@ -401,6 +617,33 @@ def predictability(setup, rec, rk4=None):
     a position loop at rest) both pairs part after some time, however
     accurate; after that instant, the "horizon", only loose checks make sense.
     Returns a dict (horizon None when the whole run is predictable).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    setup : dict
+
+
+        The case's vectors.
+
+
+    rec : array
+
+
+        The reference record.
+
+
+    rk4 : array, optional
+
+
+        The RK4 record at n_sub (computed when missing).
+
+
     """
     loose = solve_reference(setup["P"], setup["Pc"], setup["Pt"], setup["y0"], setup["mode0"],
                             setup["n"], setup["Ts"], rtol=LOOSE_RTOL, atol=LOOSE_ATOL)
@@ -419,8 +662,48 @@ def predictability(setup, rec, rk4=None):
                 rk4_nsub_vs_2nsub=dict(t=t2, variable=v2))
 
 
-def generate(name, directory=REFERENCE_DIR, rig=None, progress=None, compare=True):
-    """Compute and store one reference; returns (paths, summary dict)."""
+def generate(name, directory=REFERENCE_DIR, rig=None, progress=None, compare=True) -> tuple:
+    """Compute and store one reference; returns (paths, summary dict).
+
+
+
+    Parameters
+
+
+    ----------
+
+
+    name : str
+
+
+        Reference name.
+
+
+    directory : path
+
+
+        Where to store it.
+
+
+    rig : Rig, optional
+
+
+        The rig (default nominal).
+
+
+    progress : callable, optional
+
+
+        Called with k after every sample.
+
+
+    compare : bool
+
+
+        Also compare with RK4 and find the predictability horizon.
+
+
+    """
     case = get_case(name)
     setup = case.setup(rig)
     stats = SolverStats()
