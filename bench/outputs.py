@@ -197,6 +197,12 @@ class OutputSet:
         try:
             if exc_type is None:
                 self.commit()
+            elif issubclass(exc_type, OSError):
+                # a full disk or a vanished folder while writing: one line naming the
+                # destination, and nothing of the new set is visible
+                raise OutputError(f"{self.directory}: cannot write {self.names[-1]} and the files "
+                                  f"that go with it ({describe_oserror(exc)}); nothing was "
+                                  f"written") from None
         finally:
             if self.stage is not None:
                 shutil.rmtree(self.stage, ignore_errors=True)

@@ -276,3 +276,24 @@ def test_broken_pipe_is_quiet():
     r = subprocess.run(f"{sys.executable} -m bench list -v | head -1", shell=True, cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
     assert "Traceback" not in r.stderr and r.stdout.count("\n") == 1
+
+
+@pytest.mark.parametrize("kind", ["latin-1", "binary", "huge stroke"])
+def test_bad_rig_files_are_one_line_errors(tmp_path, kind):
+    """Issue 17: a rig TOML in latin-1 or binary, or stroke = 1e308: one line, exit 2."""
+    text = nominal_rig().to_toml()
+    rig = tmp_path / "rig.toml"
+    if kind == "latin-1":
+        rig.write_bytes(("# r\xe9glage du banc\n" + text).encode("latin-1"))
+        fragment = "not UTF-8 text"
+    elif kind == "binary":
+        rig.write_bytes(bytes(range(256)) * 8)
+        fragment = "not UTF-8 text"
+    else:
+        rig.write_text(text.replace("stroke = 1.22", "stroke = 1e308"))
+        fragment = "stroke = 1e+308"
+    code, out, err = bench("record", "check", "--rig", rig, "--out", tmp_path / "o")
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), err
+    assert fragment in lines[0] and (kind == "huge stroke" or str(rig) in lines[0]), err
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())

@@ -52,6 +52,7 @@ def run(args):
     from bench import identification as ident
     from bench.outputs import OutputSet, check_file
     from bench.progress import note
+    from bench.recording import file_sha256
     from bench.traces import atomic_write, read_trace
 
     out = check_file(rig_path(args.out))
@@ -95,11 +96,12 @@ def run(args):
     fname = friction_path(out).name
     names = ([fname] if table is not None else []) + [out.name]   # the rig last: it commits
     with OutputSet(out.parent, names, stale=[fname]) as outset:
-        atomic_write(outset.path(out.name), "\n".join(header) + "\n\n" + new.to_toml())
         if table is not None:
             atomic_write(outset.path(fname), table.to_csv([
                 f"friction table g_hat(v) for the controller's G_TABLE (v m/s, g N), from "
                 f"{len(constants)} constant-command run(s); constant beyond the end points"]))
+            header.append(f"# friction table: {fname} (sha256 {file_sha256(outset.path(fname))})")
+        atomic_write(outset.path(out.name), "\n".join(header) + "\n\n" + new.to_toml())
     fpath = friction_path(out) if table is not None else None
 
     print(f"starting rig: {rig.source}")

@@ -7,11 +7,24 @@ from pathlib import Path
 import numpy as np
 
 from bench import metrics as mt
+from bench.traces import atomic_write
 from bench.sweep.analysis import _float, numerical_floor, paper_comparison, sensitivity
 from bench.sweep.run import SweepResult, read_results
 from bench.sweep.spec import Spec, grid_values
 
 __all__ = ["write_report", "summary_line"]
+
+
+def _savefig(fig, path):
+    """Save through a temporary file renamed over ``path`` (a kill leaves no half figure)."""
+    import os
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp{path.suffix}")
+    try:
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
 def _figures(out, spec, rows, sens):
@@ -41,7 +54,7 @@ def _figures(out, spec, rows, sens):
             fig.suptitle(f"Sensitivity of {m} to controller-model / plant errors (tornado)", fontsize=10)
             fig.tight_layout()
             path = out / f"tornado_{m}.png"
-            fig.savefig(path, dpi=110)
+            _savefig(fig, path)
             plt.close(fig)
             figs.append(path)
         # metric against each parameter
@@ -65,7 +78,7 @@ def _figures(out, spec, rows, sens):
         axes[0][0].legend(fontsize=7)
         fig.tight_layout()
         path = out / f"{m}_vs_parameters.png"
-        fig.savefig(path, dpi=110)
+        _savefig(fig, path)
         plt.close(fig)
         figs.append(path)
     return figs
@@ -152,7 +165,7 @@ def write_report(out: str | Path, spec: Spec, rows: list[dict] | None = None,
             L.append(f"- ... and {len(failed) - 50} more (results.csv)")
         L.append("")
     path = out / "report.md"
-    path.write_text("\n".join(L), encoding="utf-8")
+    atomic_write(path, "\n".join(L))   # last: report.md present means the figures are there
     return path, figs
 
 

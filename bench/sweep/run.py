@@ -288,6 +288,8 @@ def run_sweep(spec: Spec | str | Path, out: str | Path, scheduler: str | None = 
     if isinstance(spec, (str, Path)):
         spec = load_spec(spec)
     out = check_out_dir(out)
+    for left in out.glob(".*.tmp*"):   # temporary files of a killed run
+        left.unlink(missing_ok=True)
     results = out / "results.csv"
     columns = spec.columns
     cases = spec.cases()
