@@ -61,32 +61,14 @@ def _window(t, t_start=None, t_stop=None):
 def peak_error(e, t=None, t_start=None) -> float:
     """max |e| over the samples with t >= t_start (all samples without t).
 
-
-
     Parameters
-
-
     ----------
-
-
     e : array
-
-
         Tracking error.
-
-
     t : array, optional
-
-
         Sample times, s.
-
-
     t_start : float, optional
-
-
         Leave out the samples before it, s.
-
-
     """
     e = np.asarray(e, dtype=float)
     if t is not None:
@@ -97,32 +79,14 @@ def peak_error(e, t=None, t_start=None) -> float:
 def rms_error(e, t=None, t_start=None) -> float:
     """sqrt(mean(e**2)) over the samples with t >= t_start.
 
-
-
     Parameters
-
-
     ----------
-
-
     e : array
-
-
         Tracking error.
-
-
     t : array, optional
-
-
         Sample times, s.
-
-
     t_start : float, optional
-
-
         Leave out the samples before it, s.
-
-
     """
     e = np.asarray(e, dtype=float)
     if t is not None:
@@ -138,56 +102,22 @@ def settling_time(t, e, t_end, step, frac=0.02, abs_band=0.0, t_stop=None) -> fl
     in the band from ``t_end`` on, ``inf`` when it is outside at the last
     sample of the window, NaN when the window is empty.
 
-
-
     Parameters
-
-
     ----------
-
-
     t : array
-
-
         Sample times, s.
-
-
     e : array
-
-
         Tracking error.
-
-
     t_end : float
-
-
         End of the move, s.
-
-
     step : float
-
-
         Size of the move.
-
-
     frac : float
-
-
         Band as a share of |step|.
-
-
     abs_band : float
-
-
         Smallest band.
-
-
     t_stop : float, optional
-
-
         End of the window, s.
-
-
     """
     t = np.asarray(t, dtype=float)
     e = np.asarray(e, dtype=float)
@@ -211,38 +141,16 @@ def steady_state_error(t, e, freq, from_period=1) -> float:
     second period, leaving out the start transient).  NaN if the run is
     shorter.
 
-
-
     Parameters
-
-
     ----------
-
-
     t : array
-
-
         Sample times, s.
-
-
     e : array
-
-
         Tracking error.
-
-
     freq : float
-
-
         Frequency of the periodic reference, Hz.
-
-
     from_period : int
-
-
         Whole periods left out at the start.
-
-
     """
     t = np.asarray(t, dtype=float)
     e = np.asarray(e, dtype=float)
@@ -257,38 +165,16 @@ def fit_fundamental(t, y, freq, settle=0.0) -> tuple:
     or after ``settle`` and ends at the last sample.  NaNs if less than one
     period is available.
 
-
-
     Parameters
-
-
     ----------
-
-
     t : array
-
-
         Sample times, s.
-
-
     y : array
-
-
         Signal.
-
-
     freq : float
-
-
         Known frequency, Hz.
-
-
     settle : float
-
-
         Leave out the samples before it, s.
-
-
     """
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -312,38 +198,16 @@ def fit_fundamental(t, y, freq, settle=0.0) -> tuple:
 def amplitude_phase(t, y, y_ref, freq, settle=0.0) -> tuple:
     """(amplitude ratio, phase lag deg) of y against y_ref at the frequency freq.
 
-
-
     Parameters
-
-
     ----------
-
-
     t : array
-
-
         Sample times, s.
-
-
     y, y_ref : array
-
-
         Output and reference.
-
-
     freq : float
-
-
         Frequency, Hz.
-
-
     settle : float
-
-
         Leave out the samples before it, s.
-
-
     """
     _, ay, py = fit_fundamental(t, y, freq, settle)
     _, ar, pr = fit_fundamental(t, y_ref, freq, settle)
@@ -365,26 +229,12 @@ def _is_force(scenario):
 def applicable(name, scenario) -> bool:
     """Whether metric ``name`` applies to ``scenario`` (else evaluate gives None).
 
-
-
     Parameters
-
-
     ----------
-
-
     name : str
-
-
         A metric of :data:`METRICS`.
-
-
     scenario : Scenario
-
-
         The scenario.
-
-
     """
     if name not in METRICS:
         raise KeyError(f"unknown metric '{name}' (known: {', '.join(METRICS)})")
@@ -405,44 +255,18 @@ def evaluate(rec, scenario, names, settle=None, band_frac=0.02, abs_band=0.0) ->
     the record.  A metric that does not apply to the scenario (or to a
     record too short for it) is None.
 
-
-
     Parameters
-
-
     ----------
-
-
     rec : array
-
-
         A closed-loop record (hydroservo.closed_loop.COLUMNS).
-
-
     scenario : Scenario
-
-
         Its scenario.
-
-
     names : sequence of str
-
-
         Metrics of :data:`METRICS`.
-
-
     settle : float, optional
-
-
         See above, s.
-
-
     band_frac, abs_band : float
-
-
         Settling band (share of the step, smallest band).
-
-
     """
     rec = np.asarray(rec, dtype=float)
     t = rec[:, COL["time"]]

@@ -50,32 +50,14 @@ def stale_fmus(fmu_dir=None, names=FMU_NAMES, builder=None) -> list:
     """Names of the FMUs that are missing or out of date with their sources:
     by build_fmus.py's source digest when it is there, else by file times.
 
-
-
     Parameters
-
-
     ----------
-
-
     fmu_dir : path, optional
-
-
         Directory of the FMUs (default build/fmus).
-
-
     names : sequence of str
-
-
         The models to check.
-
-
     builder : module, optional
-
-
         The build package (``is_fresh``/``source_digest``); None: by file times.
-
-
     """
     d = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
     digest = getattr(builder, "source_digest", None)
@@ -107,32 +89,14 @@ def ensure_fmus(fmu_dir=None, names=FMU_NAMES, log=print) -> Path:
     Only the default build directory is (re)built; an explicitly given
     directory is used as it is (it must hold the FMUs).
 
-
-
     Parameters
-
-
     ----------
-
-
     fmu_dir : path, optional
-
-
         Directory of the FMUs (default build/fmus, rebuilt when stale).
-
-
     names : sequence of str
-
-
         The models needed.
-
-
     log : callable
-
-
         Progress messages.
-
-
     """
     d = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
     if fmu_dir is not None and d.resolve() != DEFAULT_FMU_DIR.resolve():

@@ -57,20 +57,10 @@ def fmu_path(name: str, fmu_dir=None) -> Path:
 def load_fmu(path) -> tuple:
     """(unzipdir, model description) of an FMU, extracted once per process.
 
-
-
     Parameters
-
-
     ----------
-
-
     path : path
-
-
         The .fmu file.
-
-
     """
     from fmpy import extract, read_model_description
     path = Path(path).resolve()

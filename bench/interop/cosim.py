@@ -102,26 +102,12 @@ def run_libcosim(ssp, n=None) -> tuple:
     :func:`libcosim_record`).  ``n``: number of samples (default from the
     DefaultExperiment's stop time).
 
-
-
     Parameters
-
-
     ----------
-
-
     ssp : path
-
-
         The SSP file.
-
-
     n : int, optional
-
-
         Number of samples (default from the DefaultExperiment's stop time).
-
-
     """
     from libcosimpy.CosimEnums import CosimVariableCausality, CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
@@ -196,26 +182,12 @@ def libcosim_record(ssp, exp) -> Record:
     trajectory's outputs observed at t_k and the controller's outputs
     observed after its doStep at t_k (observed at t_k+1).
 
-
-
     Parameters
-
-
     ----------
-
-
     ssp : path
-
-
         The SSP file.
-
-
     exp : Experiment
-
-
         The experiment it was written for.
-
-
     """
     res, steps, times = run_libcosim(ssp, exp.n)
     n = exp.n
@@ -245,26 +217,12 @@ def ecos_record(ssp, exp) -> Record:
     set :data:`PARAMETER_SET`, then n single steps, reading every output
     after each (the controller's outputs of the step at t_k go to row k).
 
-
-
     Parameters
-
-
     ----------
-
-
     ssp : path
-
-
         The SSP file.
-
-
     exp : Experiment
-
-
         The experiment it was written for.
-
-
     """
     from ecospy.EcosSimulation import EcosSimulation
 
@@ -303,32 +261,14 @@ def ecos_record(ssp, exp) -> Record:
 def relative_difference(a, b, columns=None, rows=None) -> dict:
     """{column: max |a - b| / max(|a|, |b|)} (bench.experiment.experiment.compare) over ``rows``.
 
-
-
     Parameters
-
-
     ----------
-
-
     a, b : Record
-
-
         The records.
-
-
     columns : sequence of str, optional
-
-
         Columns (default: the common ones).
-
-
     rows : slice or index array, optional
-
-
         Rows to compare (default all).
-
-
     """
     if rows is not None:
         a = Record(a.columns, a.data[rows], a.meta)
@@ -339,20 +279,10 @@ def relative_difference(a, b, columns=None, rows=None) -> dict:
 def trace_of(record) -> dict:
     """{name: array} with time and the stored reference variables (for bench.verify.tube).
 
-
-
     Parameters
-
-
     ----------
-
-
     record : Record
-
-
         A run's record.
-
-
     """
     return {"time": np.asarray(record["time"]),
             **{v: np.asarray(record[v]) for v in ("x", "v", "p1", "p2", "F", "u")}}
@@ -399,32 +329,14 @@ def tube_check(trace: dict, ref_trace: dict, name: str = "jacobi") -> list:
     """csv-compare tube checks (bench.verify.tube.compare_traces) of a trace against a
     reference given as ``{name: array}``: list of TubeResult.
 
-
-
     Parameters
-
-
     ----------
-
-
     trace : dict
-
-
         The candidate ``{name: array}``.
-
-
     ref_trace : dict
-
-
         The reference ``{name: array}``.
-
-
     name : str
-
-
         A label (unused by the check).
-
-
     """
     from bench.verify import tube
     return tube.compare_traces(ref_trace, trace, ("x", "v", "p1", "p2", "F", "u"))

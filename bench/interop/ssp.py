@@ -118,20 +118,10 @@ def components(exp) -> list:
 def connections(exp) -> list:
     """[(start element, start connector, end element, end connector)].
 
-
-
     Parameters
-
-
     ----------
-
-
     exp : Experiment
-
-
         The experiment.
-
-
     """
     ctrl = exp.controller_fmu
     ins, _ = CONTROLLER_IO[ctrl]
@@ -153,32 +143,14 @@ def system_description(exp, fmus, name=None) -> bytes:
     """The SystemStructure.ssd of the experiment (bytes); ``fmus`` maps a model
     name to its FMU file (read for the variables' types and units).
 
-
-
     Parameters
-
-
     ----------
-
-
     exp : Experiment
-
-
         The experiment.
-
-
     fmus : dict
-
-
         ``{model: FMU file}`` (read for the variables' types and units).
-
-
     name : str, optional
-
-
         System name (default: the scenario's).
-
-
     """
     name = name or exp.scenario.name
     stop = (exp.n - 1) * exp.Ts
@@ -245,38 +217,16 @@ def write_ssp(scenario, out, rig=None, controller=None, friction=None, duration=
     """Write the SSP of a scenario (a name, Scenario or Experiment) to ``out``;
     returns (path, Experiment).
 
-
-
     Parameters
-
-
     ----------
-
-
     scenario : str, Scenario or Experiment
-
-
         What to run.
-
-
     out : path
-
-
         The SSP file to write.
-
-
     rig, controller, friction, duration
-
-
         As :func:`bench.experiment.experiment.experiment`.
-
-
     fmu_dir : path, optional
-
-
         Directory of the FMUs (default build/fmus, built when stale).
-
-
     """
     exp = experiment_of(scenario, rig, controller, friction, duration)
     if abs(exp.Ts * 1e9 - round(exp.Ts * 1e9)) > 1e-6:

@@ -27,26 +27,12 @@ FAST = ("force_sine_20hz", "position_sine_8.5hz", "step_rise_0.15s_p")
 def trace_from_record(rec, columns) -> dict:
     """{time, x, v, p1, p2, F, u} of a record array with ``columns`` (true states where present).
 
-
-
     Parameters
-
-
     ----------
-
-
     rec : array
-
-
         A record array.
-
-
     columns : sequence of str
-
-
         Its columns.
-
-
     """
     idx = {c: i for i, c in enumerate(columns)}
     out = {"time": rec[:, idx["time"]]}
@@ -59,20 +45,10 @@ def trace_from_record(rec, columns) -> dict:
 def in_process_runner(case) -> dict:
     """Run a reference case on hydroservo.closed_loop.simulate (RK4, nominal rig).
 
-
-
     Parameters
-
-
     ----------
-
-
     case : Case
-
-
         The reference case.
-
-
     """
     return trace_from_record(run_rk4(case.setup()), closed_loop.COLUMNS)
 
@@ -80,32 +56,14 @@ def in_process_runner(case) -> dict:
 def fmu_runner(case, fmu_dir=None, **run_options) -> dict:
     """Run a reference case through the FMUs with bench.fmi.master (fmpy).
 
-
-
     Parameters
-
-
     ----------
-
-
     case : Case
-
-
         The reference case.
-
-
     fmu_dir : path, optional
-
-
         Directory of the bench's FMUs.
-
-
     run_options
-
-
         More arguments of :func:`bench.fmi.loop.run_fmus` (plug-in ``fmus``, ``maps``).
-
-
     """
     from bench.fmi.loop import run_fmus
     rec = run_fmus(case.scenario, controller=case.controller, fmu_dir=fmu_dir, **run_options)
@@ -118,44 +76,18 @@ def check_scenarios(names=None, runner=in_process_runner, directory=None, progre
     """Run every named reference case (default: all stored) with ``runner``
     (a callable Case -> trace dict) and tube-check it: list of CheckResult.
 
-
-
     Parameters
-
-
     ----------
-
-
     names : sequence of str, optional
-
-
         References (default: all stored).
-
-
     runner : callable
-
-
         Case -> trace dict.
-
-
     directory : path, optional
-
-
         Reference directory.
-
-
     progress : callable, optional
-
-
         Called with each name when done.
-
-
     rel_tol : float
-
-
         Relative tube tolerance.
-
-
     """
     directory = refmod.REFERENCE_DIR if directory is None else directory
     stored = refmod.stored_references(directory)

@@ -194,20 +194,10 @@ def solve_reference(P, Pc, Pt, y0, mode0, n: int, Ts: float, rtol: float = RTOL,
 def run_rk4(setup) -> np.ndarray:
     """The same case on the core's RK4 closed loop (closed_loop.simulate).
 
-
-
     Parameters
-
-
     ----------
-
-
     setup : dict
-
-
         The case's vectors (:meth:`Case.setup`).
-
-
     """
     return closed_loop.simulate(setup["P"], setup["Pc"], setup["Pt"], setup["y0"], setup["mode0"],
                                 setup["n"], setup["Ts"], setup["n_sub"])
@@ -217,26 +207,12 @@ def compare_records(rec_ref, rec_other) -> dict:
     """Max |difference| of x, v, p1, p2, F, u between a reference record and a
     closed_loop record (or another reference record).
 
-
-
     Parameters
-
-
     ----------
-
-
     rec_ref : array
-
-
         A reference record (:data:`COLUMNS`).
-
-
     rec_other : array
-
-
         A closed_loop record (hydroservo.closed_loop.COLUMNS).
-
-
     """
     out = {}
     for var, col in RECORD_COLUMN.items():
@@ -288,50 +264,20 @@ _paths = paths  # the old private name
 def write_reference(name, rec, setup, case, directory=REFERENCE_DIR, extra=None) -> dict:
     """Write the fmi-cross-check files of one reference record.
 
-
-
     Parameters
-
-
     ----------
-
-
     name : str
-
-
         Reference name.
-
-
     rec : array
-
-
         The reference record.
-
-
     setup : dict
-
-
         The case's vectors.
-
-
     case : Case
-
-
         The case.
-
-
     directory : path
-
-
         Reference directory.
-
-
     extra : dict, optional
-
-
         More metadata for the JSON file.
-
-
     """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
@@ -389,26 +335,12 @@ def is_stale(ref, case=None) -> bool:
     """True when the stored reference was computed for other inputs than the
     current scenario/controller/rig give (its fingerprint differs).
 
-
-
     Parameters
-
-
     ----------
-
-
     ref : Reference
-
-
         A stored reference.
-
-
     case : Case, optional
-
-
         Its case (default: by name).
-
-
     """
     case = get_case(ref.name) if case is None else case
     return ref.meta.get("fingerprint") != case.fingerprint()
@@ -430,20 +362,10 @@ def _scipy_version():
 def read_opt(path) -> dict:
     """The key, value pairs of a fmi-cross-check .opt file (values as float).
 
-
-
     Parameters
-
-
     ----------
-
-
     path : path
-
-
         The .opt file.
-
-
     """
     out = {}
     for line in Path(path).read_text(encoding="utf-8").splitlines():
@@ -457,20 +379,10 @@ def read_opt(path) -> dict:
 def read_csv(path) -> dict:
     """A CSV trace with a quoted header: {column: array}.
 
-
-
     Parameters
-
-
     ----------
-
-
     path : path
-
-
         The CSV file.
-
-
     """
     path = Path(path)
     with path.open(encoding="utf-8") as fh:
@@ -485,26 +397,12 @@ def read_csv(path) -> dict:
 def load_reference(name, directory=REFERENCE_DIR) -> Reference:
     """The stored reference ``name``; TraceError if it is missing or inconsistent.
 
-
-
     Parameters
-
-
     ----------
-
-
     name : str
-
-
         Reference name.
-
-
     directory : path
-
-
         Reference directory.
-
-
     """
     p = _paths(name, directory)
     if not p["csv"].exists():
@@ -525,20 +423,10 @@ def load_reference(name, directory=REFERENCE_DIR) -> Reference:
 def stored_references(directory=REFERENCE_DIR) -> list:
     """Names of the stored references (files ``*_ref.csv``), sorted.
 
-
-
     Parameters
-
-
     ----------
-
-
     directory : path
-
-
         Reference directory.
-
-
     """
     d = Path(directory)
     if not d.exists():
@@ -564,38 +452,16 @@ def first_divergence(ref_vars, a_vars, b_vars, time, fraction=HORIZON_FRACTION) 
     the tube half-width of the reference, in any stored variable (None: never).
     Returns (time, variable).
 
-
-
     Parameters
-
-
     ----------
-
-
     ref_vars : dict
-
-
         The reference's stored variables (for the tube widths).
-
-
     a_vars, b_vars : dict
-
-
         The two solutions compared.
-
-
     time : array
-
-
         Their common time base, s.
-
-
     fraction : float
-
-
         Share of the tube half-width that counts as parting.
-
-
     """
     best = (None, None)
     for v in STORED:
@@ -618,32 +484,14 @@ def predictability(setup, rec, rk4=None) -> dict:
     accurate; after that instant, the "horizon", only loose checks make sense.
     Returns a dict (horizon None when the whole run is predictable).
 
-
-
     Parameters
-
-
     ----------
-
-
     setup : dict
-
-
         The case's vectors.
-
-
     rec : array
-
-
         The reference record.
-
-
     rk4 : array, optional
-
-
         The RK4 record at n_sub (computed when missing).
-
-
     """
     loose = solve_reference(setup["P"], setup["Pc"], setup["Pt"], setup["y0"], setup["mode0"],
                             setup["n"], setup["Ts"], rtol=LOOSE_RTOL, atol=LOOSE_ATOL)
@@ -665,44 +513,18 @@ def predictability(setup, rec, rk4=None) -> dict:
 def generate(name, directory=REFERENCE_DIR, rig=None, progress=None, compare=True) -> tuple:
     """Compute and store one reference; returns (paths, summary dict).
 
-
-
     Parameters
-
-
     ----------
-
-
     name : str
-
-
         Reference name.
-
-
     directory : path
-
-
         Where to store it.
-
-
     rig : Rig, optional
-
-
         The rig (default nominal).
-
-
     progress : callable, optional
-
-
         Called with k after every sample.
-
-
     compare : bool
-
-
         Also compare with RK4 and find the predictability horizon.
-
-
     """
     case = get_case(name)
     setup = case.setup(rig)

@@ -115,32 +115,14 @@ def envelope(t_ref, y_ref, t_eval, dt) -> tuple:
     """(min, max) of the piecewise-linear reference over [t - dt, t + dt]
     for every t in t_eval (windows clipped to the reference's time range).
 
-
-
     Parameters
-
-
     ----------
-
-
     t_ref, y_ref : array
-
-
         The reference.
-
-
     t_eval : array
-
-
         Times to evaluate at, s.
-
-
     dt : float
-
-
         Time half-width of the window, s.
-
-
     """
     t_ref = np.asarray(t_ref, dtype=float)
     y_ref = np.asarray(y_ref, dtype=float)
@@ -164,38 +146,16 @@ def envelope(t_ref, y_ref, t_eval, dt) -> tuple:
 def tube_bounds(t_ref, y_ref, t_eval, rel_t=REL_TOL, rel_v=REL_TOL, floor=0.0) -> tuple:
     """(lower, upper, dt, dy) of the tube around the reference at times t_eval.
 
-
-
     Parameters
-
-
     ----------
-
-
     t_ref, y_ref : array
-
-
         The reference.
-
-
     t_eval : array
-
-
         Times to evaluate at, s.
-
-
     rel_t, rel_v : float
-
-
         Relative tolerances in time (of the time span) and value (of the value span).
-
-
     floor : float
-
-
         Absolute floor of the value half-width.
-
-
     """
     t_ref = np.asarray(t_ref, dtype=float)
     y_ref = np.asarray(y_ref, dtype=float)
@@ -216,50 +176,20 @@ def compare(variable, t_ref, y_ref, t_cand, y_cand, rel_t=REL_TOL, rel_v=REL_TOL
     restrict the check to the candidate's points in [t_min, t_max] (the
     tube's dt and dy still come from the whole reference).
 
-
-
     Parameters
-
-
     ----------
-
-
     variable : str
-
-
         Variable name (for the floor and the result).
-
-
     t_ref, y_ref : array
-
-
         The reference.
-
-
     t_cand, y_cand : array
-
-
         The candidate.
-
-
     rel_t, rel_v : float
-
-
         Relative tolerances in time and value.
-
-
     floor : float, optional
-
-
         Absolute floor (default FLOORS[variable]).
-
-
     t_min, t_max : float, optional
-
-
         Check only the candidate's points in [t_min, t_max].
-
-
     """
     t_ref = np.asarray(t_ref, dtype=float)
     y_ref = np.asarray(y_ref, dtype=float)
@@ -298,38 +228,16 @@ def compare_traces(ref, cand, variables=None, rel_t=REL_TOL, rel_v=REL_TOL, floo
     """Tube checks of several variables: ``ref`` and ``cand`` map names to
     arrays and both have ``time``.  Returns a list of TubeResult.
 
-
-
     Parameters
-
-
     ----------
-
-
     ref, cand : dict
-
-
         ``{name: array}`` with ``time``.
-
-
     variables : sequence of str, optional
-
-
         Variables to check (default: all of ref).
-
-
     rel_t, rel_v : float
-
-
         Relative tolerances.
-
-
     floors : dict, optional
-
-
         Floors that replace FLOORS.
-
-
     """
     variables = [v for v in ref if v != "time"] if variables is None else list(variables)
     floors = dict(FLOORS, **(floors or {}))
@@ -374,32 +282,14 @@ def check_trace(ref, trace, rel_tol=REL_TOL) -> list:
     null) every stored variable gets the csv-compare tube; after it x and v
     get the loose tube and the other variables are not compared.
 
-
-
     Parameters
-
-
     ----------
-
-
     ref : Reference
-
-
         The stored reference.
-
-
     trace : dict
-
-
         The candidate ``{name: array}`` with ``time``.
-
-
     rel_tol : float
-
-
         Relative tolerance in time and value.
-
-
     """
     horizon = ref.meta.get("predictable_until")
     t = ref.time
