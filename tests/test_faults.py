@@ -108,8 +108,8 @@ def check_identify(out: Path) -> str | None:
     text = rig.read_text()
     load_rig(rig)
     m = re.search(r"friction table: \S+ \(sha256 (\w+)\)", text)
-    if m is None:
-        return "rig without its friction table line"
+    if m is None:       # a rig identified from sine sweeps only: no table may be beside it
+        return "a friction table of another run beside the rig" if fric.exists() else None
     if not fric.exists() or sha256(fric) != m.group(1):
         return "friction table missing or of another run"
     return None
@@ -299,8 +299,10 @@ def campaign(name: str, tries: int, base: Path, seed: int = SEED) -> dict:
     work.mkdir(parents=True)
     if name == "reference":
         shutil.copytree(inputs / "refs", t.dest(work))
-    if name in ("record", "identify"):      # an older complete set is there to be replaced
-        code, _, err = run_bench(*t.argv(inputs, t.dest(work)))
+    if name in ("record", "identify"):      # an older, different set is there to be replaced
+        older = (t.recover(inputs, t.dest(work)) if name == "record" else
+                 ["identify", inputs / "open_loop_sweep.csv", "--out", t.dest(work)])
+        code, _, err = run_bench(*older)
         assert code == 0, err
     rng = random.Random(f"{seed}-{name}")
     counts = {"tries": 0, "killed": 0, "finished": 0, "survived": 0, "lost": 0}

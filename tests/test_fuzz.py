@@ -90,3 +90,66 @@ def test_valve_flow_directions(u, p1, p2):
         assert np.sign(q2) == np.sign(ps - p2) or q2 == 0.0
     else:
         assert q1 == 0.0 and q2 == 0.0
+
+
+# --- bad input never gives a traceback (issue 17) --------------------------------------
+
+import tempfile  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from hydroservo.errors import BenchError  # noqa: E402
+
+GOOD_ROWS = "\n".join(f"{k * 0.002:.6f},0.01,0.61,3100000.0,4100000.0" for k in range(20))
+cell = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.text(max_size=6),
+                 st.just(""), st.just("1e308"), st.just("-0"))
+
+
+@settings(max_examples=80, deadline=None)
+@given(data=st.one_of(
+    st.binary(max_size=400),
+    st.lists(st.lists(cell, min_size=1, max_size=7), max_size=25).map(
+        lambda rows: ("time,u,x,p1,p2\n" + "\n".join(",".join(r) for r in rows)).encode()),
+    st.integers(0, 19).flatmap(lambda i: st.tuples(st.just(i), cell)).map(
+        lambda ic: ("time,u,x,p1,p2\n" + "\n".join(
+            (line if k != ic[0] else line.replace("0.61", ic[1]))
+            for k, line in enumerate(GOOD_ROWS.splitlines()))).encode())))
+def test_trace_reader_raises_only_trace_errors(data):
+    from bench.traces import read_trace
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "t.csv"
+        p.write_bytes(data)
+        try:
+            tr = read_trace(p)
+        except BenchError as exc:
+            assert "\n" not in str(exc) and str(p) in str(exc)
+        else:
+            assert len(tr) >= 10 and np.all(np.isfinite(tr.x))
+
+
+toml_value = st.recursive(
+    st.one_of(st.integers(-10**12, 10**12), st.floats(allow_nan=False, allow_infinity=False),
+              st.text(max_size=5), st.booleans()),
+    lambda inner: st.lists(inner, max_size=3), max_leaves=6)
+SWEEP_KEYS = ["design", "scenarios", "metrics", "settle", "levels", "samples", "seed", "baseline",
+              "chunk", "duration", "controller", "friction", "name"]
+PARAM_KEYS = ["target", "label", "relative", "levels", "values", "range", "n", "distribution",
+              "mean", "sd"]
+
+
+@settings(max_examples=120, deadline=None)
+@given(sweep=st.dictionaries(st.sampled_from(SWEEP_KEYS), toml_value, max_size=6),
+       params=st.lists(st.dictionaries(st.sampled_from(PARAM_KEYS), toml_value, max_size=5),
+                       max_size=3),
+       design=st.sampled_from(["oat", "grid", "monte_carlo"]))
+def test_sweep_spec_parser_raises_only_sweep_errors(sweep, params, design):
+    """Random specs: a SweepError or a spec within the documented limits, nothing else."""
+    import bench.sweep as sw
+    data = {"sweep": {"scenarios": ["position_sine_4hz"], "design": design, **sweep},
+            "parameter": [{"target": "model.c", **p} for p in params]}
+    try:
+        spec = sw.parse_spec(data, "fuzz.toml")
+    except BenchError as exc:
+        assert "\n" not in str(exc)
+    else:
+        assert spec.n_points() * len(spec.scenarios) <= sw.MAX_CASES
+        assert len(spec.cases()) == spec.n_points() * len(spec.scenarios)
