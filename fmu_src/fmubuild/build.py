@@ -100,12 +100,28 @@ def _postprocess(fmu, model, gen, shims, floors_out):
     return notes
 
 
+def _real_linux_lib(gen):
+    """pythonfmu's (pythonfmu3's) Linux library as shipped, for the exit fix's offset."""
+    if gen == 3:
+        import pythonfmu3
+        base = Path(pythonfmu3.__file__).parent
+    else:
+        import pythonfmu
+        base = Path(pythonfmu.__file__).parent
+    libs = sorted(base.glob("resources/binaries/*linux*/*.so"))
+    return libs[0].read_bytes() if libs else b""
+
+
 def _compile_shims(gen, tmp, quiet):
     out = {}
     include = None
     if gen == 3:
         import pythonfmu3
         include = Path(pythonfmu3.__file__).parent / "pythonfmu-export" / "src" / "fmi"
+    pystate = shim.pystate_offset(_real_linux_lib(gen))
+    if pystate is None and not quiet:
+        print(f"note: no pyState symbol in pythonfmu{'3' if gen == 3 else ''}'s library: the "
+              f"exit-time fix of the FMI {gen} shim is off")
     platforms = FMI3_PLATFORMS if gen == 3 else FMI2_PLATFORMS
     for plat, (real, win) in platforms.items():
         if win and shim.mingw() is None:
@@ -114,7 +130,14 @@ def _compile_shims(gen, tmp, quiet):
                       f"(no status shim); Debian: apt-get install gcc-mingw-w64-x86-64")
             continue
         ext = ".dll" if win else ".so"
-        out[plat] = shim.compile_shim(gen, Path(tmp) / f"shim{gen}_{plat}{ext}", real, include, win)
+        try:
+            out[plat] = shim.compile_shim(gen, Path(tmp) / f"shim{gen}_{plat}{ext}", real, include, win,
+                                          None if win else pystate)
+        except RuntimeError as exc:
+            if not win:
+                raise
+            print(f"warning: the {plat} status shim did not compile; the {plat} binary stays "
+                  f"pythonfmu's own: {exc}")
     return out
 
 

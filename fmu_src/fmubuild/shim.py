@@ -11,7 +11,7 @@ from pathlib import Path
 
 from .paths import SHIM_DIR
 
-__all__ = ["compile_shim", "mingw", "shim_sources"]
+__all__ = ["compile_shim", "mingw", "shim_sources", "elf_symbol", "pystate_offset"]
 
 CFLAGS = ["-std=c11", "-O2", "-Wall", "-Wextra", "-Wno-unused-parameter", "-Werror"]
 MINGW = "x86_64-w64-mingw32-gcc"
@@ -27,7 +27,8 @@ def mingw():
     return shutil.which(MINGW)
 
 
-def compile_shim(gen: int, out: Path, real_lib: str, include=None, windows: bool = False) -> Path:
+def compile_shim(gen: int, out: Path, real_lib: str, include=None, windows: bool = False,
+                 pystate=None) -> Path:
     """Compile the status shim of FMI version ``gen`` (2 or 3) into ``out``.
 
     Parameters
@@ -42,11 +43,15 @@ def compile_shim(gen: int, out: Path, real_lib: str, include=None, windows: bool
         Folder of the FMI 3 headers (fmi3Functions.h), for gen 3.
     windows : bool
         Cross-compile a win64 DLL with mingw-w64.
+    pystate : int, optional
+        Offset of pythonfmu's static ``pyState`` in its library (exit fix).
     """
     src = SHIM_DIR / f"status_shim{gen}.c"
     args = [*CFLAGS, "-shared", f'-DREAL_LIB="{real_lib}"', "-I", str(SHIM_DIR)]
     if include is not None:
         args += ["-I", str(include)]
+    if pystate is not None:
+        args.append(f"-DPYSTATE_OFFSET={pystate:#x}")
     if windows:
         cc = mingw()
         if cc is None:
@@ -61,3 +66,47 @@ def compile_shim(gen: int, out: Path, real_lib: str, include=None, windows: bool
     if proc.returncode != 0:
         raise RuntimeError(f"compiling {src.name} failed:\n{proc.stdout}")
     return Path(out)
+
+
+#: pythonfmu's static ``std::shared_ptr<PyState>`` (anonymous namespace, PySlaveInstance.cpp).
+PYSTATE_SYMBOL = "_ZN12_GLOBAL__N_17pyStateE"
+
+
+def elf_symbol(data: bytes, name: str):
+    """(value, size) of a symbol in the .symtab of an ELF64 little-endian shared
+    object, or None (stripped, or no such symbol).
+
+    Parameters
+    ----------
+    data : bytes
+        The library's bytes.
+    name : str
+        The (mangled) symbol name.
+    """
+    import struct
+    if data[:4] != b"\x7fELF" or data[4] != 2 or data[5] != 1:
+        return None
+    shoff, = struct.unpack_from("<Q", data, 0x28)
+    shentsize, shnum = struct.unpack_from("<HH", data, 0x3A)
+    sections = [struct.unpack_from("<IIQQQQIIQQ", data, shoff + i * shentsize) for i in range(shnum)]
+    for sec in sections:
+        if sec[1] != 2:  # SHT_SYMTAB
+            continue
+        strtab = sections[sec[6]]
+        off, size, entsize = sec[4], sec[5], sec[9] or 24
+        stroff = strtab[4]
+        want = name.encode()
+        for i in range(size // entsize):
+            st_name, _, _, _, st_value, st_size = struct.unpack_from("<IBBHQQ", data, off + i * entsize)
+            end = data.index(b"\0", stroff + st_name)
+            if data[stroff + st_name:end] == want:
+                return st_value, st_size
+    return None
+
+
+def pystate_offset(real_lib: bytes):
+    """Offset of pythonfmu's ``pyState`` in its library (for the shim's exit fix), or None."""
+    sym = elf_symbol(real_lib, PYSTATE_SYMBOL)
+    if sym is None or sym[1] != 16:   # a std::shared_ptr is two pointers
+        return None
+    return sym[0]

@@ -9,7 +9,8 @@
  *   2. the `python3` on PATH, asked through sysconfig (LIBDIR/LDLIBRARY,
  *      LIBDIR/INSTSONAME; Debian's python3 gives /usr/lib/x86_64-linux-gnu);
  *   3. the usual library folders (/usr/lib/x86_64-linux-gnu, /usr/lib64,
- *      /usr/lib, /usr/local/lib), libpython3.13 down to libpython3.10;
+ *      /usr/lib, /usr/local/lib, or the colon-separated list
+ *      $HYDROSERVO_LIBPYTHON_FOLDERS), libpython3.13 down to libpython3.10;
  *
  * and starts the interpreter (Py_InitializeEx(0), then releases the GIL as a
  * Python host would).  Python started here is never finalized: it ends with
@@ -94,21 +95,25 @@ static void *libpython_from_path_python3(void) {
 }
 
 static void *libpython_from_folders(void) {
-    static const char *dirs[] = {"/usr/lib/x86_64-linux-gnu", "/usr/lib64", "/usr/lib", "/usr/local/lib", NULL};
+    static const char *defaults = "/usr/lib/x86_64-linux-gnu:/usr/lib64:/usr/lib:/usr/local/lib";
     static const char *fmts[] = {"%s/libpython3.%d.so.1.0", "%s/libpython3.%d.so", NULL};
-    char path[512];
-    int tried = 0;
-    for (int v = 13; v >= 10; v--)
-        for (int d = 0; dirs[d]; d++)
+    const char *env = getenv("HYDROSERVO_LIBPYTHON_FOLDERS");
+    const char *list = env ? env : defaults;
+    char path[1200], dirs[2048];
+    snprintf(dirs, sizeof dirs, "%s", list);
+    for (int v = 13; v >= 10; v--) {
+        char copy[2048];
+        snprintf(copy, sizeof copy, "%s", dirs);
+        for (char *save = NULL, *d = strtok_r(copy, ":", &save); d; d = strtok_r(NULL, ":", &save))
             for (int f = 0; fmts[f]; f++) {
-                snprintf(path, sizeof path, fmts[f], dirs[d], v);
+                snprintf(path, sizeof path, fmts[f], d, v);
                 void *h = dlopen(path, RTLD_NOW | RTLD_GLOBAL);
-                tried++;
                 if (h && py_symbols_present(h)) return h;
             }
-    char msg[200];
-    snprintf(msg, sizeof msg, "libpython3.{13..10}.so[.1.0] in /usr/lib/x86_64-linux-gnu, /usr/lib64, "
-                              "/usr/lib, /usr/local/lib (%d names, none loadable)", tried);
+    }
+    char msg[2300];
+    snprintf(msg, sizeof msg, "libpython3.{13,12,11,10}.so[.1.0] in %s%s (none loadable)", dirs,
+             env ? " ($HYDROSERVO_LIBPYTHON_FOLDERS)" : "");
     where_add(msg);
     return NULL;
 }

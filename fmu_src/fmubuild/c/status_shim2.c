@@ -4,7 +4,7 @@
  * renamed REAL_LIB beside it.  Every FMI call returns
  * max(status of pythonfmu, worst status logged during the call), so a bad
  * parameter logged with status error by the Python code is fmi2Error with
- * its message (stock pythonfmu can only say OK, Discard or Fatal).  Errors
+ * its message (stock pythonfmu can only say ST_OK, Discard or Fatal).  Errors
  * and warnings always reach the host's logger; other messages only with
  * logging on (and the categories of fmi2SetDebugLogging).
  *
@@ -35,7 +35,7 @@ typedef void *Env;
 typedef void *State;
 typedef unsigned int VR;
 typedef int Status; /* fmi2OK 0, Warning 1, Discard 2, Error 3, Fatal 4, Pending 5 */
-enum { OK = 0, WARNING = 1, DISCARD = 2, ERROR = 3, FATAL = 4 };
+enum { ST_OK = 0, ST_WARNING = 1, ST_DISCARD = 2, ST_ERROR = 3, ST_FATAL = 4 };
 typedef void (*Logger)(Env, const char *, Status, const char *, const char *, ...);
 typedef struct {
     Logger logger;
@@ -92,6 +92,37 @@ static char lib_error[6000];
   X(fmi2GetStringStatus, Status, (Comp, int, const char **))
 FUNCS(REAL)
 
+/* The exit-time abort ("corrupted double-linked list", rc 134).  pythonfmu
+ * 0.7.0 keeps a static std::shared_ptr<PyState> (PySlaveInstance.cpp) whose
+ * destructor is an exit handler registered when its library is loaded, and
+ * resets the same shared_ptr from an __attribute__((destructor)) function
+ * that runs later, at library unload: the control block is released twice
+ * and the heap is corrupted; the next free (often libgfortran's destructor,
+ * loaded with scipy by numba) aborts.  This exit handler, registered after
+ * the library is loaded, runs first and empties the shared_ptr (both
+ * pointers, at PYSTATE_OFFSET, found in the library's symbol table at build
+ * time): the destructor and the reset then find nothing to release.  The
+ * PyState object is left to the end of the process, as is the interpreter
+ * (pyload.h: the shim starts Python itself, so pythonfmu's worker thread has
+ * already returned and never calls Py_Finalize). */
+#if defined(PYSTATE_OFFSET) && !defined(_WIN32)
+static void **pystate_slot;
+
+static void release_pystate(void) {
+    void **p = pystate_slot;
+    if (p && ((p[0] == NULL) == (p[1] == NULL))) { p[0] = NULL; p[1] = NULL; }
+}
+
+static void arm_exit_fix(void *sym) {
+    Dl_info info;
+    if (!dladdr(sym, &info) || !info.dli_fbase) return;
+    pystate_slot = (void **)((char *)info.dli_fbase + PYSTATE_OFFSET);
+    atexit(release_pystate);
+}
+#else
+static void arm_exit_fix(void *sym) { (void)sym; }
+#endif
+
 static int load(void) {
     char path[4096];
     if (lib) return 1;
@@ -117,11 +148,12 @@ static int load(void) {
     if (!r_##name) { snprintf(lib_error, sizeof lib_error, "status shim: %s missing in %s", #name, path); return 0; }
     FUNCS(LOAD)
     lib = h;
+    arm_exit_fix((void *)r_fmi2Instantiate);
     return 1;
 }
 
 static int wanted(Shim *s, Status st, const char *cat) {
-    if (st >= ERROR) return 1;                 /* errors are always reported */
+    if (st >= ST_ERROR) return 1;                 /* errors are always reported */
     if (!s->logging) return 0;
     if (s->ncat == 0) return 1;
     for (size_t i = 0; i < s->ncat; i++)
@@ -132,7 +164,7 @@ static int wanted(Shim *s, Status st, const char *cat) {
 static void shim_logger(Env env, const char *name, Status st, const char *cat, const char *msg, ...) {
     Shim *s = (Shim *)env;
     if (!s || !msg) return;
-    if ((st == WARNING || st >= ERROR) && st > s->worst) s->worst = st;
+    if ((st == ST_WARNING || st >= ST_ERROR) && st > s->worst) s->worst = st;
     if (!s->host.logger || !wanted(s, st, cat)) return;
     /* pythonfmu passes the message as the format string without arguments:
        escape '%' so that the host's formatting reproduces it verbatim */
@@ -159,18 +191,18 @@ SHIM_EXPORT Comp fmi2Instantiate(const char *name, int type, const char *guid, c
     Env env = cb ? cb->componentEnvironment : NULL;
     const char *who = name ? name : "?";
     if (!load()) {
-        if (log) log(env, who, ERROR, "logStatusError", "%s", lib_error);
+        if (log) log(env, who, ST_ERROR, "logStatusError", "%s", lib_error);
         else fprintf(stderr, "%s: %s\n", who, lib_error);
         return NULL;
     }
     if (!name || !guid || !cb) {
-        if (log) log(env, who, ERROR, "logStatusError",
+        if (log) log(env, who, ST_ERROR, "logStatusError",
                      "fmi2Instantiate: instanceName, fmuGUID and functions must not be NULL");
         return NULL;
     }
     Shim *s = calloc(1, sizeof *s);
     if (!s) {
-        if (log) log(env, who, ERROR, "logStatusError", "fmi2Instantiate: out of memory");
+        if (log) log(env, who, ST_ERROR, "logStatusError", "fmi2Instantiate: out of memory");
         return NULL;
     }
     s->host = *cb;
@@ -180,7 +212,7 @@ SHIM_EXPORT Comp fmi2Instantiate(const char *name, int type, const char *guid, c
     s->logging = loggingOn;
     s->inner = r_fmi2Instantiate(name, type, guid, res, &s->mine, visible, 1);
     if (!s->inner) {
-        if (log) log(env, who, ERROR, "logStatusError",
+        if (log) log(env, who, ST_ERROR, "logStatusError",
                      "fmi2Instantiate: the Python FMU could not be instantiated (see the messages before; "
                      "resource location %s)", res ? res : "(null)");
         free(s);
@@ -206,24 +238,24 @@ SHIM_EXPORT void fmi2FreeInstance(Comp c) {
 
 SHIM_EXPORT Status fmi2SetDebugLogging(Comp c, int on, size_t n, const char *const *cats) {
     Shim *s = (Shim *)c;
-    if (!s) return ERROR;
+    if (!s) return ST_ERROR;
     free_cats(s);
     s->logging = on;
     if (n && cats) {
         s->cat = calloc(n, sizeof *s->cat);
-        if (!s->cat) return ERROR;
+        if (!s->cat) return ST_ERROR;
         for (size_t i = 0; i < n; i++) s->cat[i] = strdup(cats[i] ? cats[i] : "");
         s->ncat = n;
     }
-    return OK;
+    return ST_OK;
 }
 
 /* a NULL instance (e.g. after a failed fmi2Instantiate) is an error, not a crash */
 #define WRAP(name, params, args) \
     SHIM_EXPORT Status name params { \
         Shim *s = (Shim *)c; \
-        if (!s || !s->inner) return ERROR; \
-        s->worst = OK; \
+        if (!s || !s->inner) return ST_ERROR; \
+        s->worst = ST_OK; \
         return merge(s, r_##name args); \
     }
 

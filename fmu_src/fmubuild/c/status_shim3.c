@@ -114,6 +114,67 @@ static void fail_load(fmi3InstanceEnvironment env, fmi3LogMessageCallback cb) {
     else fprintf(stderr, "%s\n", msg);
 }
 
+/* pythonfmu3 0.3.4 crashes (SIGSEGV) in instantiate when the FMU's script
+ * does not import (PyErr_Print, then it reads the cleared exception).  The
+ * shim imports the script module first, in Python, and turns a failure into
+ * fmi3Error with the traceback; the later import by pythonfmu3 then finds
+ * the module in sys.modules.  Returns 1 when the module imports. */
+static int preflight(fmi3String resourcePath, fmi3InstanceEnvironment env, fmi3LogMessageCallback cb) {
+#ifdef _WIN32
+    (void)resourcePath; (void)env; (void)cb;
+    return 1;
+#else
+    int (*ensure)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
+    void (*release)(int) = (void (*)(int))dlsym(RTLD_DEFAULT, "PyGILState_Release");
+    int (*run)(const char *, void *) = (int (*)(const char *, void *))dlsym(RTLD_DEFAULT, "PyRun_SimpleStringFlags");
+    void *(*import)(const char *) = (void *(*)(const char *))dlsym(RTLD_DEFAULT, "PyImport_ImportModule");
+    void *(*getattr)(void *, const char *) = (void *(*)(void *, const char *))dlsym(RTLD_DEFAULT, "PyObject_GetAttrString");
+    const char *(*utf8)(void *) = (const char *(*)(void *))dlsym(RTLD_DEFAULT, "PyUnicode_AsUTF8");
+    void (*decref)(void *) = (void (*)(void *))dlsym(RTLD_DEFAULT, "Py_DecRef");
+    if (!ensure || !release || !run || !import || !getattr || !utf8 || !decref || !resourcePath) return 1;
+    if (strstr(resourcePath, "'''") || strlen(resourcePath) > 4000) return 1;
+    static char code[8192];
+    snprintf(code, sizeof code,
+             "import sys as _s\n"
+             "def _hydroservo_preflight(res):\n"
+             "    import os, importlib, traceback\n"
+             "    try:\n"
+             "        if res.startswith('file://'): res = res[7:]\n"
+             "        res = res.replace('%%20', ' ')\n"
+             "        with open(os.path.join(res, 'slavemodule.txt')) as f: name = f.readline().strip()\n"
+             "        if res not in _s.path: _s.path.insert(0, res)\n"
+             "        importlib.import_module(name)\n"
+             "        return ''\n"
+             "    except BaseException:\n"
+             "        return traceback.format_exc()\n"
+             "_s._hydroservo_preflight = _hydroservo_preflight(r'''%s''')\n"
+             "del _hydroservo_preflight\n", resourcePath);
+    int gil = ensure();
+    int ok = 1;
+    char msg[4096] = "";
+    if (run(code, NULL) != 0) {
+        snprintf(msg, sizeof msg, "fmi3Instantiate: the shim's import check of the FMU script failed");
+        ok = 0;
+    } else {
+        void *sys = import("sys");
+        void *val = sys ? getattr(sys, "_hydroservo_preflight") : NULL;
+        const char *text = val ? utf8(val) : NULL;
+        if (text && *text) {
+            snprintf(msg, sizeof msg, "fmi3Instantiate: the FMU's Python script does not import:\n%s", text);
+            ok = 0;
+        }
+        if (val) decref(val);
+        if (sys) decref(sys);
+    }
+    release(gil);
+    if (!ok) {
+        if (cb) cb(env, fmi3Error, "logStatusError", msg);
+        else fprintf(stderr, "%s\n", msg);
+    }
+    return ok;
+#endif
+}
+
 static void fail_inner(fmi3InstanceEnvironment env, fmi3LogMessageCallback cb, fmi3String resourcePath) {
     char msg[4200];
     snprintf(msg, sizeof msg, "fmi3Instantiate: the Python FMU could not be instantiated (see the "
@@ -129,6 +190,7 @@ fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String to
     fmi3InstanceEnvironment env, fmi3LogMessageCallback logMessage) {
     fmi3InstantiateModelExchangeTYPE *f = (fmi3InstantiateModelExchangeTYPE *)real("fmi3InstantiateModelExchange");
     if (!f) { fail_load(env, logMessage); return NULL; }
+    if (!preflight(resourcePath, env, logMessage)) return NULL;
     Shim *s = calloc(1, sizeof *s);
     if (!s) return NULL;
     s->env = env; s->logger = logMessage; s->logging = loggingOn;
@@ -145,6 +207,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String tok
     fmi3IntermediateUpdateCallback intermediateUpdate) {
     fmi3InstantiateCoSimulationTYPE *f = (fmi3InstantiateCoSimulationTYPE *)real("fmi3InstantiateCoSimulation");
     if (!f) { fail_load(env, logMessage); return NULL; }
+    if (!preflight(resourcePath, env, logMessage)) return NULL;
     Shim *s = calloc(1, sizeof *s);
     if (!s) return NULL;
     s->env = env; s->logger = logMessage; s->logging = loggingOn;
