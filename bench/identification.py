@@ -70,13 +70,24 @@ beta errors < 0.01 % noise-free and < 0.05 % with noise and quantisation
 noise-free); friction within 1 % at the breakpoints, but up to about 30 %
 between them inside the stick-slip band.
 """
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hydroservo.controller import N_TABLE
 from hydroservo.errors import BenchError
+
+if TYPE_CHECKING:
+    from hydroservo.rig import Rig
+
+__all__ = ["IdentificationError", "Signals", "signals", "identify_valve_and_beta", "ValveBetaResult",
+           "constant_command", "FrictionPoint", "friction_point", "FrictionTable",
+           "identify_friction", "table_eval", "change_table", "chamber_rows", "hat_matrix",
+           "signed_root", "hann"]
 
 #: Hann FIR length (taps) applied to both sides of the integral equations.
 FILTER_LENGTH = 21
@@ -127,9 +138,23 @@ class Signals:
         return len(self.u)
 
 
-def signals(trace, rig=None, name=None):
-    """Signals from a :class:`bench.traces.Trace`, a mapping of columns, or a
-    closed-loop record (``hydroservo.closed_loop.COLUMNS``; rate from ``rig``)."""
+def signals(trace: Any, rig: Rig | None = None, name: str | None = None) -> "Signals":
+    """The u, x, p1, p2 signals and rate of one run.
+
+    Parameters
+    ----------
+    trace : Trace, dict, numpy.ndarray or Signals
+        A :class:`bench.traces.Trace`, a mapping of columns, or a closed-loop
+        record (``hydroservo.closed_loop.COLUMNS``; rate from ``rig``).
+    rig : hydroservo.rig.Rig, optional
+        Needed for the rate of a record.
+    name : str, optional
+        Label in messages.
+
+    Returns
+    -------
+    Signals
+    """
     if isinstance(trace, Signals):
         return trace
     if isinstance(trace, np.ndarray):
@@ -162,12 +187,33 @@ def _list(traces):
     return list(traces)
 
 
-def signed_root(d):
+def signed_root(d: Any) -> np.ndarray:
+    """sign(d) sqrt(|d|), the orifice law's root of a pressure drop.
+
+    Parameters
+    ----------
+    d : array_like
+        Pressure drops, Pa.
+
+    Returns
+    -------
+    numpy.ndarray
+    """
     return np.sign(d) * np.sqrt(np.abs(d))
 
 
-def hann(n):
-    """Hann window of n taps (all positive), normalised to unit sum."""
+def hann(n: int) -> np.ndarray:
+    """Hann window of n taps (all positive), normalised to unit sum.
+
+    Parameters
+    ----------
+    n : int
+        Taps.
+
+    Returns
+    -------
+    numpy.ndarray
+    """
     h = np.hanning(n + 2)[1:-1] if n > 1 else np.ones(1)
     return h / h.sum()
 
@@ -185,10 +231,28 @@ _ORIFICE = {"c1": "supply -> side 1, u > 0", "c2": "side 1 -> return, u < 0",
             "c3": "side 2 -> return, u > 0", "c4": "supply -> side 2, u < 0"}
 
 
-def chamber_rows(sig, rig, side, dp_min=DP_MIN, stroke_margin=STROKE_MARGIN):
-    """Per-interval integral equations of one chamber: (M (n-1, 3), b, valid, u_k).
+def chamber_rows(sig: "Signals", rig: Rig, side: int, dp_min: float = DP_MIN,
+                 stroke_margin: float = STROKE_MARGIN) -> tuple:
+    """Per-interval integral equations of one chamber.
 
-    Columns of M: 1/beta, the u >= 0 coefficient, the u < 0 coefficient.
+    Parameters
+    ----------
+    sig : Signals
+        The run.
+    rig : hydroservo.rig.Rig
+        Supply, return, areas and volumes.
+    side : int
+        1 (cap end) or 2 (rod end).
+    dp_min : float
+        Smallest orifice pressure drop used, Pa.
+    stroke_margin : float
+        Rows closer than this to a stroke end are not valid, m.
+
+    Returns
+    -------
+    tuple
+        (M (n-1, 3), b, valid, u_k); columns of M: 1/beta, the u >= 0
+        coefficient, the u < 0 coefficient.
     """
     Ts = sig.Ts
     ps, pr, s = rig["ps"], rig["pr"], rig["stroke"]
@@ -275,15 +339,29 @@ def _stderr(Ds, scale, res, inflate):
     return np.sqrt(np.abs(np.diag(cov))) / scale
 
 
-def identify_valve_and_beta(traces, rig, filter_length=FILTER_LENGTH, dp_min=DP_MIN,
-                            stroke_margin=STROKE_MARGIN):
-    """Least squares of eqs. (19)-(21) on open-loop sweeps -> :class:`ValveBetaResult`.
+def identify_valve_and_beta(traces: Any, rig: Rig, filter_length: int = FILTER_LENGTH,
+                            dp_min: float = DP_MIN,
+                            stroke_margin: float = STROKE_MARGIN) -> "ValveBetaResult":
+    """Least squares of eqs. (19)-(21) on open-loop sweeps.
 
-    ``traces``: one or several traces (Trace, column mapping, record or
-    :class:`Signals`) with a command of both signs and piston motion.
-    ``rig``: supplies ps, pr, stroke, areas, V10, V20 (and the rate of records).
-    Raises :class:`IdentificationError` naming the parameter that the data
-    cannot identify.
+    Parameters
+    ----------
+    traces : Trace, mapping, record, Signals, or a list of them
+        Runs with a command of both signs and piston motion.
+    rig : hydroservo.rig.Rig
+        Supplies ps, pr, stroke, areas, V10, V20 (and the rate of records).
+    filter_length : int
+        Hann FIR taps applied to both sides of the regression.
+    dp_min : float
+        Smallest orifice pressure drop used, Pa.
+    stroke_margin : float
+        Rows closer than this to a stroke end are left out, m.
+
+    Returns
+    -------
+    ValveBetaResult
+        Raises :class:`IdentificationError` naming the parameter that the
+        data cannot identify.
     """
     sigs = [signals(t, rig) for t in _list(traces)]
     if not sigs:
@@ -396,8 +474,20 @@ def identify_valve_and_beta(traces, rig, filter_length=FILTER_LENGTH, dp_min=DP_
 # --------------------------------------------------------------------------
 # friction-velocity curve
 # --------------------------------------------------------------------------
-def constant_command(sig, rtol=1e-3):
-    """The constant command of a run, or None if u varies (or is zero)."""
+def constant_command(sig: "Signals", rtol: float = 1e-3) -> float | None:
+    """The constant command of a run, or None if u varies (or is zero).
+
+    Parameters
+    ----------
+    sig : Signals
+        The run.
+    rtol : float
+        Relative spread of u still taken as constant.
+
+    Returns
+    -------
+    float or None
+    """
     u = sig.u
     med = float(np.median(u))
     if abs(med) < U_EPS:
@@ -421,8 +511,25 @@ class FrictionPoint:
     used: bool = True
 
 
-def friction_point(trace, rig, mass=None, stick_slip_spread=STICK_SLIP_SPREAD):
-    """Reduce one constant-command run to a :class:`FrictionPoint`."""
+def friction_point(trace: Any, rig: Rig, mass: float | None = None,
+                   stick_slip_spread: float = STICK_SLIP_SPREAD) -> "FrictionPoint":
+    """Reduce one constant-command run to a :class:`FrictionPoint`.
+
+    Parameters
+    ----------
+    trace : Trace, mapping, record or Signals
+        An open-loop run at one constant u.
+    rig : hydroservo.rig.Rig
+        Areas, stroke and mass.
+    mass : float, optional
+        Moving mass, kg (default the rig's).
+    stick_slip_spread : float
+        Relative velocity spread above which the run counts as stick-slip.
+
+    Returns
+    -------
+    FrictionPoint
+    """
     sig = signals(trace, rig)
     u0 = constant_command(sig)
     if u0 is None:
@@ -467,9 +574,21 @@ def friction_point(trace, rig, mass=None, stick_slip_spread=STICK_SLIP_SPREAD):
                          (float(t[i_mid]), float(t[i1 - 1])))
 
 
-def hat_matrix(vq, bp):
-    """Rows: the controller's piecewise-linear interpolation weights at vq
-    (constant beyond the ends), so g_hat(vq) = hat_matrix(vq, bp) @ g."""
+def hat_matrix(vq: Any, bp: Any) -> np.ndarray:
+    """The controller's piecewise-linear interpolation weights at vq (constant beyond the ends).
+
+    Parameters
+    ----------
+    vq : array_like
+        Query velocities, m/s.
+    bp : array_like
+        Breakpoints, m/s.
+
+    Returns
+    -------
+    numpy.ndarray
+        (len(vq), len(bp)), so that g_hat(vq) = hat_matrix(vq, bp) @ g.
+    """
     vq = np.asarray(vq, float)
     H = np.zeros((len(vq), len(bp)))
     for i, v in enumerate(vq):
@@ -485,8 +604,20 @@ def hat_matrix(vq, bp):
     return H
 
 
-def table_eval(v, tv, tg):
-    """g_hat(v) of a table (as hydroservo.controller.friction_estimate)."""
+def table_eval(v: Any, tv: Any, tg: Any) -> np.ndarray:
+    """g_hat(v) of a table (as hydroservo.controller.friction_estimate).
+
+    Parameters
+    ----------
+    v : float or array_like
+        Velocities, m/s.
+    tv, tg : array_like
+        Breakpoints (m/s) and values (N) of the table.
+
+    Returns
+    -------
+    numpy.ndarray
+    """
     return hat_matrix(np.atleast_1d(v), np.asarray(tv)) @ np.asarray(tg)
 
 
@@ -551,12 +682,26 @@ def _side_breakpoints(pts, n):
     return np.array(bp)
 
 
-def identify_friction(traces, rig, mass=None, n_table=N_TABLE):
-    """Friction-velocity curve (Fig. 6) from constant-command runs -> :class:`FrictionTable`.
+def identify_friction(traces: Any, rig: Rig, mass: float | None = None,
+                      n_table: int = N_TABLE) -> "FrictionTable":
+    """Friction-velocity curve (Fig. 6) from constant-command runs.
 
-    ``traces``: open-loop runs at constant u, both signs, small to large |u|,
-    each started at the stroke end behind it.  Half of the ``n_table``
-    breakpoints go to each direction (see the module docstring).
+    Parameters
+    ----------
+    traces : list of Trace, mapping, record or Signals
+        Open-loop runs at constant u, both signs, small to large |u|, each
+        started at the stroke end behind it.
+    rig : hydroservo.rig.Rig
+        Areas, stroke and mass.
+    mass : float, optional
+        Moving mass, kg (default the rig's).
+    n_table : int
+        Breakpoints of the table; half go to each direction (see the module
+        docstring).
+
+    Returns
+    -------
+    FrictionTable
     """
     sigs = [signals(t, rig) for t in _list(traces)]
     points = [friction_point(s, rig, mass) for s in sigs]
@@ -612,8 +757,18 @@ def identify_friction(traces, rig, mass=None, n_table=N_TABLE):
 # --------------------------------------------------------------------------
 # report
 # --------------------------------------------------------------------------
-def change_table(start, identified):
-    """Lines 'parameter  start  identified  change %' for two {key: value} maps."""
+def change_table(start: dict, identified: dict) -> list[str]:
+    """Lines 'parameter  start  identified  change %' for two {key: value} maps.
+
+    Parameters
+    ----------
+    start, identified : dict
+        Values before and after, by parameter name.
+
+    Returns
+    -------
+    list of str
+    """
     lines = [f"{'parameter':<12} {'start':>12} {'identified':>12} {'change':>9}"]
     for k, new in identified.items():
         old = start[k]

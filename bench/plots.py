@@ -92,9 +92,24 @@ def plot_trace(trace, path: str | Path, variables: list[str] | None = None,
     return _save(fig, path, plt, dpi=200)
 
 
-def plot_record(record, path, title=None):
+def plot_record(record, path: str | Path, title: str | None = None) -> Path:
     """Write a PNG of a record: tracking (position or force) and its error,
-    the chamber pressures and the valve command.  Returns the path."""
+    the chamber pressures and the valve command.
+
+    Parameters
+    ----------
+    record : bench.fmi.master.Record
+        A run (columns by name, ``meta`` with scenario, controller, runner).
+    path : str or Path
+        The PNG; written atomically.
+    title : str, optional
+        Figure title.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     plt = _pyplot()
     path = Path(path)
     t = record["time"]

@@ -340,3 +340,19 @@ def test_binary_file_is_one_error(tmp_path):
     p.write_bytes(bytes(range(256)) * 4)
     with pytest.raises(TraceError, match="not UTF-8 text"):
         read_trace(p)
+
+
+def test_public_api_of_the_output_modules_is_documented():
+    """__all__ in each module; every public function has a numpydoc Parameters section."""
+    import importlib
+    import inspect
+    for name in ("bench.traces", "bench.recording", "bench.plots", "bench.identification",
+                 "bench.outputs", "bench.progress", "bench.cli"):
+        mod = importlib.import_module(name)
+        assert mod.__all__, name
+        for attr in mod.__all__:
+            obj = getattr(mod, attr)
+            if inspect.isfunction(obj):
+                doc = inspect.getdoc(obj) or ""
+                assert "Parameters\n----------" in doc or not inspect.signature(obj).parameters, \
+                    f"{name}.{attr}"
