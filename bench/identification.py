@@ -77,7 +77,6 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-
 from hydroservo.controller import N_TABLE
 from hydroservo.errors import BenchError
 
@@ -138,7 +137,7 @@ class Signals:
         return len(self.u)
 
 
-def signals(trace: Any, rig: Rig | None = None, name: str | None = None) -> "Signals":
+def signals(trace: Any, rig: Rig | None = None, name: str | None = None) -> Signals:
     """The u, x, p1, p2 signals and rate of one run.
 
     Parameters
@@ -231,7 +230,7 @@ _ORIFICE = {"c1": "supply -> side 1, u > 0", "c2": "side 1 -> return, u < 0",
             "c3": "side 2 -> return, u > 0", "c4": "supply -> side 2, u < 0"}
 
 
-def chamber_rows(sig: "Signals", rig: Rig, side: int, dp_min: float = DP_MIN,
+def chamber_rows(sig: Signals, rig: Rig, side: int, dp_min: float = DP_MIN,
                  stroke_margin: float = STROKE_MARGIN) -> tuple:
     """Per-interval integral equations of one chamber.
 
@@ -341,7 +340,7 @@ def _stderr(Ds, scale, res, inflate):
 
 def identify_valve_and_beta(traces: Any, rig: Rig, filter_length: int = FILTER_LENGTH,
                             dp_min: float = DP_MIN,
-                            stroke_margin: float = STROKE_MARGIN) -> "ValveBetaResult":
+                            stroke_margin: float = STROKE_MARGIN) -> ValveBetaResult:
     """Least squares of eqs. (19)-(21) on open-loop sweeps.
 
     Parameters
@@ -474,7 +473,7 @@ def identify_valve_and_beta(traces: Any, rig: Rig, filter_length: int = FILTER_L
 # --------------------------------------------------------------------------
 # friction-velocity curve
 # --------------------------------------------------------------------------
-def constant_command(sig: "Signals", rtol: float = 1e-3) -> float | None:
+def constant_command(sig: Signals, rtol: float = 1e-3) -> float | None:
     """The constant command of a run, or None if u varies (or is zero).
 
     Parameters
@@ -512,7 +511,7 @@ class FrictionPoint:
 
 
 def friction_point(trace: Any, rig: Rig, mass: float | None = None,
-                   stick_slip_spread: float = STICK_SLIP_SPREAD) -> "FrictionPoint":
+                   stick_slip_spread: float = STICK_SLIP_SPREAD) -> FrictionPoint:
     """Reduce one constant-command run to a :class:`FrictionPoint`.
 
     Parameters
@@ -683,7 +682,7 @@ def _side_breakpoints(pts, n):
 
 
 def identify_friction(traces: Any, rig: Rig, mass: float | None = None,
-                      n_table: int = N_TABLE) -> "FrictionTable":
+                      n_table: int = N_TABLE) -> FrictionTable:
     """Friction-velocity curve (Fig. 6) from constant-command runs.
 
     Parameters

@@ -167,7 +167,7 @@ class OutputSet:
                 continue
             shutil.rmtree(d, ignore_errors=True)
 
-    def __enter__(self) -> "OutputSet":
+    def __enter__(self) -> OutputSet:
         self._clean_leftovers()
         self.stage = Path(tempfile.mkdtemp(dir=self.directory,
                                            prefix=f".set-{self.names[-1]}-{os.getpid()}-"))

@@ -47,8 +47,9 @@ def plot_trace(trace, path: str | Path, variables: list[str] | None = None,
         ``.png`` (drawn at 2x, 200 dpi) or ``.svg``; written atomically.
     variables : list of str, optional
         Columns to draw (default: those of :data:`DEFAULT_VARS` the trace
-        has, leaving out optional columns that are zero throughout).  Columns of one unit share a panel; positions are shown in
-        mm and pressures in bar.
+        has, leaving out optional columns that are zero throughout).
+        Columns of one unit share a panel; positions are shown in mm and
+        pressures in bar.
     title : str, optional
         Figure title (default the file name and the sidecar's experiment).
 
@@ -57,8 +58,9 @@ def plot_trace(trace, path: str | Path, variables: list[str] | None = None,
     Path
         ``path``.
     """
-    from bench.traces import UNITS
     from hydroservo.errors import TraceError
+
+    from bench.traces import UNITS
 
     plt = _pyplot()
     names = list(variables) if variables else [

@@ -5,7 +5,6 @@ import hashlib
 from pathlib import Path
 
 import numpy as np
-
 from hydroservo.closed_loop import COLUMNS
 
 __all__ = ["TRACE_COLUMNS", "record_columns", "write_record", "file_sha256"]

@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
 from hydroservo.errors import TraceError
 
 __all__ = ["Trace", "read_trace", "write_trace", "atomic_write", "sidecar_path", "REQUIRED",

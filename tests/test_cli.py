@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hydroservo.rig import nominal_rig
 
-from bench.fmi import master
 from bench.cli import main
 from bench.experiment.scenarios import load_scenarios
+from bench.fmi import master
 from bench.traces import REQUIRED, read_trace
-from hydroservo.rig import nominal_rig
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -244,8 +244,9 @@ def test_errors_show_plain_numbers_not_numpy_reprs(tmp_path):
     p.write_text("time,u,x,p1,p2\n" + "\n".join(rows) + "\n")
     code, out, err = bench("identify", p, "--out", tmp_path / "o")
     assert code == 2 and "np." not in err and "at 0.5 s" in err, err
-    from bench.cli import format_error
     from hydroservo.errors import BenchError
+
+    from bench.cli import format_error
     msg = format_error(BenchError(f"x = {np.float64(1.0)!r}, n = {np.int64(3)!r}, "
                                   f"v = {[np.float32(2.5)]}"))
     assert msg == "error: x = 1.0, n = 3, v = [2.5]"

@@ -34,9 +34,9 @@ import subprocess
 import sys
 import time
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import pytest
 
@@ -239,10 +239,11 @@ def make_inputs(d: Path) -> Path:
         code, out, err = run_bench(*args)
         assert code == 0, err
     shutil.copy(d / "leaky" / "check.csv", d / "leaky.csv")
+    from hydroservo.rig import nominal_rig
+
     from bench.benchmarks.identification_bench import emulator, friction_records
     from bench.recording import record_columns
     from bench.traces import write_trace
-    from hydroservo.rig import nominal_rig
     emu = emulator(nominal_rig(), noisy=True, seed=5)
     for u, rec in friction_records(emu, levels=(0.08, 0.3), t_max=1.5):
         write_trace(d / f"const_{u:+g}.csv", record_columns(rec))

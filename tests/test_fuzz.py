@@ -8,15 +8,31 @@ the mode's sign or is 0 at a reversal).
 import math
 
 import numpy as np
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from hydroservo.parameters import (BETA, C1, C2, C3, C4, DP_LAM, FC_NEG, FC_POS, FS_NEG,
-                                   FS_POS, MASS, PLANT_PARAMETERS, PS, P_FLOOR, STROKE,
-                                   U_MAX, V10, V20, VISCOUS)
+from hydroservo.parameters import (
+    BETA,
+    C1,
+    C2,
+    C3,
+    C4,
+    DP_LAM,
+    FC_NEG,
+    FC_POS,
+    FS_NEG,
+    FS_POS,
+    MASS,
+    P_FLOOR,
+    PS,
+    STROKE,
+    U_MAX,
+    V10,
+    V20,
+    VISCOUS,
+)
 from hydroservo.plant import Plant, check_plant_parameters
 from hydroservo.rig import nominal_rig
 from hydroservo.valve import flows, signed_root
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 NOMINAL = nominal_rig()
 SCALED = (BETA, C1, C2, C3, C4, MASS, FC_POS, FC_NEG, PS, V10, V20)

@@ -1,18 +1,21 @@
 """Parameter identification (section V.A, Fig. 6) on emulated data with known parameters."""
 import numpy as np
 import pytest
-
-from bench.benchmarks.identification_bench import (benchmark_effects, constant_command_scenario,
-                                                   emulator, friction_records, sweep_record,
-                                                   true_values)
-from bench.identification import (IdentificationError, chamber_rows, identify_friction,
-                                  identify_valve_and_beta, signals)
-from bench.recording import record_columns
-from bench.experiment.scenarios import Scenario
 from hydroservo import controller as ctl
 from hydroservo.errors import BenchError
 from hydroservo.friction import slip_force
 from hydroservo.rig import load_rig
+
+from bench.benchmarks.identification_bench import (
+    constant_command_scenario,
+    emulator,
+    friction_records,
+    sweep_record,
+    true_values,
+)
+from bench.experiment.scenarios import Scenario
+from bench.identification import IdentificationError, chamber_rows, identify_friction, identify_valve_and_beta, signals
+from bench.recording import record_columns
 
 KEYS = ("beta", "c1", "c2", "c3", "c4")
 

@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hydroservo.plant import substeps
+from hydroservo.rig import nominal_rig
 
 from bench.cli import main
 from bench.emulator import EFFECTS, apply_effects
 from bench.traces import read_trace
-from hydroservo.plant import substeps
-from hydroservo.rig import nominal_rig
 
 ROOT = Path(__file__).resolve().parents[1]
 QX = 1.22 / 65536

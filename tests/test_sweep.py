@@ -5,8 +5,8 @@ from pathlib import Path
 import pytest
 
 import bench.sweep as sw
-from bench.sweep import run as sweep_run
 from bench.cli import main
+from bench.sweep import run as sweep_run
 
 SPEC = """
 [sweep]

@@ -4,9 +4,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hydroservo.errors import TraceError
 
 from bench.traces import MIN_ROWS, REQUIRED, read_trace, sidecar_path, write_trace
-from hydroservo.errors import TraceError
 
 #: ../shared beside the checkout (CI lays a copy there); when it is there the examples must be
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"

@@ -10,8 +10,17 @@ scores, numerical floor, the paper's statement) and
 from bench.sweep.analysis import correlation_ratio, numerical_floor, paper_comparison, sensitivity
 from bench.sweep.report import summary_line, write_report
 from bench.sweep.run import SweepResult, read_results, run_chunk, run_sweep
-from bench.sweep.spec import (MAX_CASES, MAX_CHUNK, MAX_DURATION, Case, Parameter, Spec,
-                              SweepError, load_spec, parse_spec)
+from bench.sweep.spec import (
+                              MAX_CASES,
+                              MAX_CHUNK,
+                              MAX_DURATION,
+                              Case,
+                              Parameter,
+                              Spec,
+                              SweepError,
+                              load_spec,
+                              parse_spec,
+)
 
 __all__ = ["Spec", "Parameter", "Case", "SweepError", "SweepResult", "load_spec", "parse_spec",
            "run_sweep", "run_chunk", "read_results", "write_report", "summary_line",

@@ -33,7 +33,6 @@ and gets a NaN record, the others run.
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from hydroservo import closed_loop
 from hydroservo import controller as ctl
 from hydroservo.errors import ParameterError
@@ -41,13 +40,10 @@ from hydroservo.parameters import PLANT_INDEX, PLANT_PARAMETERS
 from hydroservo.plant import check_plant_parameters, substeps
 from hydroservo.rig import nominal_rig
 
-#: Controller model-copy slots by name (the names of the plant parameters).
-MODEL_SLOTS = {"c1": ctl.C_C1, "c2": ctl.C_C2, "c3": ctl.C_C3, "c4": ctl.C_C4,
-               "beta": ctl.C_BETA, "mass": ctl.C_MASS,
-               "coulomb_pos": ctl.C_FC_POS, "coulomb_neg": ctl.C_FC_NEG}
-#: Controller gains and settings by name.
-GAIN_SLOTS = {"kF": ctl.KF, "kp": ctl.KP, "kv": ctl.KV, "kP": ctl.KP_LIN,
-              "kV": ctl.KV_LIN, "obs_f": ctl.OBS_F, "v_eps": ctl.V_EPS}
+#: Controller model-copy slots and gains by name (bench.experiment.slots,
+#: derived from the core's tables).
+from bench.experiment.slots import GAIN_SLOTS, MODEL_SLOTS  # noqa: E402
+
 #: Groups of slots changed together.
 GROUPS = {"c": ("c1", "c2", "c3", "c4"), "coulomb": ("coulomb_pos", "coulomb_neg")}
 _BREAKAWAY = {"coulomb_pos": "breakaway_pos", "coulomb_neg": "breakaway_neg"}

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 
 from bench import metrics as mt
-from bench.traces import atomic_write
 from bench.sweep.analysis import _float, numerical_floor, paper_comparison, sensitivity
 from bench.sweep.run import SweepResult, read_results
 from bench.sweep.spec import Spec, grid_values
+from bench.traces import atomic_write
 
 __all__ = ["write_report", "summary_line"]
 

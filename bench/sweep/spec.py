@@ -51,7 +51,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from hydroservo.errors import BenchError
 from hydroservo.rig import load_rig
 
