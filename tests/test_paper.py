@@ -9,6 +9,7 @@ import math
 
 import pytest
 
+from bench.apps.paper import claims as paper_claims
 from bench.apps.paper import run as paper
 from bench.cli import main
 
@@ -50,7 +51,7 @@ def test_piecewise_friction_estimate_lowers_2hz_error(res):
     rms = {fr: m(res, "rig", f"sine_2hz_{fr}", "rms_error") for fr in ("none", "coulomb", "table")}
     assert pk["table"] < 0.9 * pk["coulomb"] < 0.9 * pk["none"], pk
     assert rms["table"] < rms["coulomb"] < rms["none"], rms
-    # the table respects the observer limit that makes it usable (bench/apps/paper/run.py)
+    # the table respects the observer limit that makes it usable (hydroservo.controller)
     assert res.identification.slope_number < paper.TABLE_SLOPE_LIMIT
 
 
@@ -79,7 +80,8 @@ def test_claims_and_differences_are_filled(res):
     for r in res.claims:
         assert r["nominal"] and r["rig"]
     assert len(res.differences) >= 5
-    assert all(isinstance(s, str) and s for s in res.differences)
+    sections = {k for k, _ in paper_claims.SECTIONS}
+    assert all(sec in sections and isinstance(s, str) and s for sec, s in res.differences)
     # the force tests keep the piston stuck (350 N below breakaway)
     assert all(m(res, "rig", f"force_{paper._fmt_freq(f)}", "x_travel") < 1e-4
                for f in paper.FORCE_FREQS)
@@ -98,20 +100,162 @@ def test_pressure_spectrum_finds_a_synthetic_line_wave():
     assert paper.spectrum_peak(f, S)[1] < paper.WAVE_DETECT
 
 
-def test_command_writes_report(tmp_path, capsys):
-    out = tmp_path / "paper"
-    assert main(["paper", "--quick", "--no-fmu-check", "--out", str(out)]) == 0
-    text = capsys.readouterr().out
+FIGURES = ("fig03_04_simulated_friction.png", "fig07_10_force_tracking.png",
+           "fig11_13_friction_estimates.png", "fig14_15_p_pd.png",
+           "fig13_16_19_bandwidth.png", "fig20_23_steps.png", "fig24_26_path.png")
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    """The command run once (quick, no FMU check): (out dir, stdout)."""
+    import contextlib
+    import io
+    out = tmp_path_factory.mktemp("paper") / "paper"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["paper", "--quick", "--no-fmu-check", "--out", str(out)]) == 0
+    return out, buf.getvalue()
+
+
+def test_command_writes_report(report):
+    out, text = report
     assert "report:" in text and str((out / "index.html").resolve()) in text
     assert "[" in text and "/" in text  # progress lines
     page = (out / "index.html").read_text(encoding="utf-8")
-    assert "Headline claims" in page and "Where the reproduction differs" in page
+    assert "Headline claims" in page
     pngs = sorted(p.name for p in out.glob("*.png"))
-    for name in ("fig03_04_simulated_friction.png", "fig07_10_force_tracking.png",
-                 "fig11_13_friction_estimates.png", "fig14_15_p_pd.png",
-                 "fig13_16_19_bandwidth.png", "fig20_23_steps.png", "fig24_26_path.png"):
+    for name in FIGURES:
         assert name in pngs
         assert f"src='{name}'" in page
+
+
+def _png_size(path):
+    import struct
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n"
+    return struct.unpack(">II", head[16:24])
+
+
+def test_figures_are_2x_with_readable_legends(report):
+    """PNGs at 2x resolution (160 dpi: an 8-inch figure is 1280 px wide); legend
+    text of 9 pt or more (it was 7 pt at 80 dpi: 6 px)."""
+    from bench.apps.paper import figures
+    out, _ = report
+    assert figures.DPI >= 160
+    for name in FIGURES:
+        w, h = _png_size(out / name)
+        assert w >= 1280, (name, w)
+    plt = figures._plt()
+    assert plt.rcParams["legend.fontsize"] >= 9
+
+
+def test_each_figure_sits_with_its_claims(report):
+    """Each figure is inside the section of the page that holds its claims or sentences."""
+    import re
+    out, _ = report
+    page = (out / "index.html").read_text(encoding="utf-8")
+    sections = dict(re.findall(r"<section id='(\w+)'>(.*?)</section>", page, flags=re.S))
+    for name in FIGURES:
+        holder = [k for k, body in sections.items() if f"src='{name}'" in body]
+        assert len(holder) == 1, name
+        body = sections[holder[0]]
+        assert "<table>" in body or "<li>" in body, (name, holder)
+
+
+def test_no_zero_settling_and_units_in_all_runs(report):
+    """No "settling 0.000 s": a run inside the band when the move ends says so;
+    the "All runs" table names the unit of each metric."""
+    out, text = report
+    page = (out / "index.html").read_text(encoding="utf-8")
+    assert "0.000 s" not in page and "0.000 s" not in text
+    assert "inside the band when the move ends" in page
+    runs = page[page.index("<section id='runs'>"):]
+    for head in ("peak position error [mm]", "settling time [s]", "phase lag [deg]",
+                 "rms force error [N]", "amplitude ratio [1]"):
+        assert f"<th>{head}</th>" in runs
+
+
+def test_results_json_and_metrics_csv(report):
+    """results.json: the headline table with a unit for every quantity and a value
+    per column; metrics.csv: one row per run, units in the header, readable by
+    numpy and the csv module."""
+    import csv
+    import json
+    out, _ = report
+    data = json.loads((out / "results.json").read_text())
+    keys = [c["key"] for c in data["claims"]]
+    assert keys == [c.key for c in paper_claims.CLAIMS]
+    for row in data["claims"]:
+        assert row["quantities"] and all("unit" in q for q in row["quantities"])
+        for col in ("nominal", "rig"):
+            if row[col] is not None:
+                assert set(row[col]) == {q["name"] for q in row["quantities"]}
+    settling = next(c for c in data["claims"] if c["key"] == "settling_p")
+    assert settling["quantities"] == [{"name": "settling", "unit": "s"}]
+    assert 0.2 < settling["rig"]["settling"] < 1.0
+    assert data["gains"]["P_matched_kP"]["value"] == 25.0
+    assert data["gains"]["P_paper_procedure_kP_rig"]["unit"] == "1/m"
+    with open(out / "metrics.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 * len(paper.catalogue()) + len(paper.sim_catalogue())
+    assert "peak_position_error [mm]" in rows[0] and "settling_time [s]" in rows[0]
+    step = next(r for r in rows if r["column"] == "rig" and r["run"] == "step_0.15s_p")
+    assert 5.0 < float(step["peak_position_error [mm]"]) < 50.0      # mm, not m
+
+
+def test_quick_gives_no_nan(report):
+    """--quick: every headline value is a number (no NaN, no n/a): the force runs
+    keep two periods after the fit's settle time."""
+    import json
+    out, _ = report
+    page = (out / "index.html").read_text(encoding="utf-8")
+    assert "n/a" not in page and "nan" not in page.lower().replace("nonlinear", "")
+    data = json.loads((out / "results.json").read_text())
+    for row in data["claims"]:
+        for col in ("nominal", "rig"):
+            for v in (row[col] or {}).values():
+                assert v is not None, (row["key"], col)
+
+
+def test_quick_is_a_reduced_catalogue():
+    """--quick runs less: no run longer than in full, several shorter, fewer noise seeds."""
+    from bench.apps.paper import studies
+    from bench.experiment.scenarios import load_scenarios
+    scs = load_scenarios()
+    full = [scs[it.scenario].duration for it in paper.catalogue()]
+    quick = [paper.quick_durations(scs[it.scenario]) for it in paper.catalogue()]
+    assert all(q <= f for q, f in zip(quick, full))
+    assert sum(q < f for q, f in zip(quick, full)) >= 6
+    assert len(studies.QUICK_SEEDS) < len(studies.SEEDS)
+
+
+def test_claims_are_data_with_templates(res):
+    """Every claim row and every sentence template renders from the result; each
+    claim quantity has a unit from the report's unit table."""
+    units = set(paper_claims.UNITS.values()) | {""}
+    for c in paper_claims.CLAIMS:
+        assert all(q.unit in units for q in c.quantities), c.key
+        for col in ("nominal", "rig"):
+            assert c.render(res, col)
+    for s in paper_claims.SENTENCES:
+        for facts in s.facts(res):
+            key = s.choose(facts) if s.choose else "default"
+            assert key in s.templates, (s.key, key)
+            s.templates[key].format(**facts)
+
+
+def test_paper_procedure_gain_and_matched_gain_both_reported(res):
+    """The P baseline: the matched kP = 25 1/m (the headline) and the gain the paper's
+    tuning procedure keeps (largest scanned kP below the first oscillation), with its
+    settling time."""
+    pc = res.p_context
+    for col in ("nominal", "rig"):
+        kp = pc["paper_kP"][col]
+        assert kp is not None and kp < min(pc["ku"][col].values())
+        assert math.isfinite(pc["paper_settling"][col])
+    row = next(r for r in res.claims if r["key"] == "settling_p_paper_gain")
+    assert "kP =" in row["rig"]
+    assert any("headline uses the matched gain" in s for _, s in res.differences)
 
 
 def test_fmu_check_agrees_with_in_process():

@@ -4,7 +4,9 @@ Runs the experiment catalogue of Sohl & Bobrow (1999) on the nominal model
 (the paper's simulation) and on the rig emulator with a real rig's effects
 and identified controller parameters (the paper's experiments), and writes
 DIR/index.html with the figures, the headline claims beside both measured
-columns, the identification and the differences from the paper.
+columns, the identification and the differences from the paper, and
+DIR/results.json (the headline table with units) and DIR/metrics.csv (every
+run; units in the header).
 """
 NAME = "paper"
 HELP = ("reproduce the paper's experiments (nominal model and emulated rig) and write "
@@ -15,7 +17,8 @@ def add_arguments(p):
     p.add_argument("--out", default=None, metavar="DIR",
                    help="output directory (default: out/paper)")
     p.add_argument("--quick", action="store_true",
-                   help="reduced catalogue: shorter sine runs (a quick look, not the report)")
+                   help="reduced catalogue: shorter sine and force runs, 3 noise seeds "
+                        "(a quick look, not the report)")
     p.add_argument("--seed", type=int, default=1, help="sensor-noise seed of the emulated rig (default 1)")
     p.add_argument("--effects", default=None, metavar="SPEC",
                    help="effects of the emulated rig, as for 'run --effects' "
@@ -39,10 +42,11 @@ def run(args):
     res = paper.run_paper(out, quick=args.quick, seed=args.seed, effects=effects,
                           fmu_check=args.fmu_check)
     print("")
-    print("headline claims (paper | nominal model | emulated rig):")
-    for r in res.claims:
-        print(f"  {r['claim']}\n      {r['paper']} | {r['nominal']} | {r['rig']}")
+    for line in paper.summary_lines(res):
+        print(line)
     print(f"paper: {len(res.figures)} figures, {sum(len(v) for v in res.runs.values())} catalogue runs "
-          f"in {res.seconds:.1f} s")
+          f"in {res.seconds:.1f} s (CPU {res.cpu_seconds:.1f} s)")
+    for name, path in res.outputs.items():
+        print(f"{name}: {path.resolve()}")
     print(f"report: {res.index.resolve()}")
     return 0

@@ -1,0 +1,166 @@
+"""The runs of the paper report beside the catalogue: one item on a rig, the
+FMU agreement check, the paper's P tuning, the settling over sensor-noise
+seeds and the attribution of each effect alone."""
+import math
+import time
+from dataclasses import replace
+
+from bench.emulator import RigEmulator, Sensors
+
+from .catalogue import catalogue, quick_durations
+from .measures import oscillates, run_metrics, settling
+
+__all__ = ["FMU_CHECK_NAMES", "TUNE_GAINS", "TUNE_POSITIONS", "STIFF_OUTER_HZ", "SEEDS",
+           "QUICK_SEEDS", "run_item", "check_fmus", "tune_p", "paper_gain", "step_settling",
+           "p_context", "attribution"]
+
+#: The FMUs the agreement check runs.
+FMU_CHECK_NAMES = ("Trajectory", "HydraulicPlant", "NonlinearController")
+#: P gains of the tuning scan (1/m) and where along the stroke it steps (m).
+TUNE_GAINS = (20.0, 25.0, 32.0, 40.0, 50.0, 63.0, 80.0, 100.0, 126.0, 160.0, 200.0, 252.0, 320.0)
+TUNE_POSITIONS = (0.05, 0.61, 1.17)
+#: Outer-loop natural frequency (zeta 1) of the comparison with a stiffer loop, Hz.
+STIFF_OUTER_HZ = 10.0
+#: Sensor-noise seeds of the settling spread (full run, and --quick).
+SEEDS = tuple(range(11, 21))
+QUICK_SEEDS = tuple(range(11, 14))
+
+
+def run_item(emu, item, scenario, settings, duration):
+    """(record, seconds) of one catalogue item on the rig emulator ``emu``."""
+    model = dict(settings)
+    model.update(dict(item.settings))
+    fr = item.friction
+    if fr == "table75":
+        fr = "table"
+    if item.controller in ("p", "pd"):
+        fr = None
+        model = {}
+    t0 = time.perf_counter()
+    rec = emu.run(scenario, item.controller, fr, model, duration=duration)
+    return rec, time.perf_counter() - t0
+
+
+def check_fmus(rig, scenario, say):
+    """One nominal scenario through the FMUs and in process: the largest difference."""
+    from bench.fmi import master
+    try:
+        fmu_dir = master.ensure_fmus(None, names=FMU_CHECK_NAMES,
+                                     log=lambda *a: say("  " + " ".join(map(str, a))))
+        exp = master.experiment(scenario, rig, "nonlinear", scenario.friction)
+        t0 = time.perf_counter()
+        a = master.run_fmus(exp, fmu_dir=fmu_dir)
+        t_fmu = time.perf_counter() - t0
+        b = master.run_in_process(exp)
+        diff = master.compare(a, b, ["x", "p1", "p2", "u"])
+        say(f"paper: FMU check {scenario.name}: max relative difference "
+            f"{max(diff.values()):.2e} ({t_fmu:.1f} s through the FMUs)")
+        return {"scenario": scenario.name, "diff": diff, "seconds": t_fmu}
+    except Exception as exc:  # the FMU check is optional: report, do not fail the run
+        say(f"paper: FMU check skipped: {exc}")
+        return {"scenario": scenario.name, "error": str(exc)}
+
+
+def tune_p(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01):
+    """The paper's tuning of the P gain (section VIII.B): raise kP until the
+    response to a small smooth step oscillates; per position along the stroke
+    the smallest oscillating gain (inf if none of ``gains`` does)."""
+    from bench.experiment.scenarios import Scenario
+    s = emu.rig["stroke"]
+    out = {}
+    for x0 in positions:
+        d = step if x0 < 0.5 * s else -step
+        ku = math.inf
+        for kP in gains:
+            sc = Scenario("tune_p", "P tuning step", "moves", "p", 1.5, float(x0),
+                          {"moves": [[0.1, d, 0.15]], "gains": {"kP": float(kP)}})
+            if oscillates(emu.run(sc), 0.9):
+                ku = kP
+                break
+        out[float(x0)] = ku
+    return out
+
+
+def paper_gain(ku, gains=TUNE_GAINS):
+    """The gain the paper's procedure keeps: the largest scanned kP below the
+    smallest oscillating one over the positions (the paper: "the value that
+    works well at the cylinder ends was used for all cylinder positions")."""
+    ku_min = min(ku.values())
+    below = [g for g in gains if g < ku_min]
+    return max(below) if below else None
+
+
+def step_settling(emu, scs, rate, controller="p", friction=None, model=None):
+    """Worst settling time (s) of the two smooth-step scenarios on ``emu``."""
+    worst = 0.0
+    for rise in ("0.15s", "0.11s"):
+        sc = scs[f"step_rise_{rise}"]
+        rec = emu.run(sc, controller, friction, model)
+        worst = max(worst, run_metrics(rec, sc, rate)["settling_time"])
+    return worst
+
+
+def p_context(res, emus, scs, quick=False):
+    """Context of the settling claims: per column the P tuning scan, the gain
+    the paper's procedure keeps and the P settling at it; on the rig the
+    settling times over sensor-noise seeds (same identified controller),
+    also with a stiffer outer loop."""
+    seeds = QUICK_SEEDS if quick else SEEDS
+    out = {"ku": {}, "paper_kP": {}, "paper_settling": {}, "seeds": {}}
+    for col in ("nominal", "rig"):
+        ku = tune_p(emus[col])
+        out["ku"][col] = ku
+        # the largest scanned gain below the first oscillation that also settles the
+        # catalogue's 2 cm and 1.5 cm steps (a gain that keeps a 1 cm step calm can still
+        # limit-cycle after a 2 cm one: the loop is nonlinear)
+        kp = paper_gain(ku)
+        st = None
+        while kp is not None:
+            st = step_settling(emus[col], scs, res.rate, "p", None, {"kP": kp})
+            if math.isfinite(st):
+                break
+            lower = [g for g in TUNE_GAINS if g < kp]
+            kp = max(lower) if lower else None
+        out["paper_kP"][col] = kp
+        out["paper_settling"][col] = st if kp is not None else None
+    emu = emus["rig"]
+    table = res.identification.table_model()
+    for ctrl in ("p", "proposed"):
+        vals = []
+        for seed in seeds:
+            e = RigEmulator(emu.rig, res.effects, Sensors.for_rig(emu.rig), seed=seed)
+            vals.append(step_settling(e, scs, res.rate, *(("p",) if ctrl == "p" else
+                                                         ("nonlinear", "table", table))))
+        # the catalogue's own run (seed given to run_paper, noise drawn after earlier runs) too
+        vals.insert(0, settling(res, "rig", ctrl))
+        out["seeds"][ctrl] = vals
+    # the same realisations with a stiffer outer loop: a smaller stuck error |delta|/kp
+    w = 2 * math.pi * STIFF_OUTER_HZ
+    stiff = dict(table, kp=emu.rig["mass"] * w * w, kv=2 * emu.rig["mass"] * w)
+    vals = [step_settling(RigEmulator(emu.rig, res.effects, Sensors.for_rig(emu.rig), seed=seed),
+                          scs, res.rate, "nonlinear", "table", stiff) for seed in seeds]
+    out["stiff"] = {"hz": STIFF_OUTER_HZ, "kp": stiff["kp"], "kv": stiff["kv"], "seeds": vals}
+    return out
+
+
+def attribution(rig, effects, scs, settings, quick, seed):
+    """Each effect alone (with the sensors) on a few runs: {run key: {effect: metric}}.
+
+    force_30hz: rms force error, N; sine_11.5hz_table: amplitude ratio;
+    path_proposed: peak position error, m.  The controller's model is the
+    rig column's (identified).
+    """
+    out = {"force_30hz": {}, "sine_11.5hz_table": {}, "path_proposed": {}}
+    items = {it.key: it for it in catalogue()}
+    for name in effects:
+        emu = RigEmulator(rig, {name: effects[name]}, Sensors.for_rig(rig), seed=seed)
+        for key, metric in (("force_30hz", "rms_error"), ("sine_11.5hz_table", "amplitude_ratio"),
+                            ("path_proposed", "peak_error")):
+            it = items[key]
+            sc = scs[it.scenario]
+            dur = quick_durations(sc) if quick else None
+            rec, _ = run_item(emu, it, sc, settings.get(it.friction, {}), dur)
+            if dur is not None:
+                sc = replace(sc, duration=dur)
+            out[key][name] = run_metrics(rec, sc, rig["rate"])[metric]
+    return out
