@@ -71,6 +71,12 @@ def test_both_generations_validate_with_zero_problems(fmus3, fmu_dir):
         assert validate_fmu(str(M.fmu_path(m, fmu_dir))) == [], m
 
 
+def v_u_is_discrete(md):
+    """The ME plant's input u is discrete: importers hold it between events (issue 12)."""
+    u = next(x for x in md.modelVariables if x.name == "u")
+    return u.causality == "input" and u.variability == "discrete"
+
+
 def test_model_description_of_the_me_plant(fmus3):
     md = read_model_description(str(fmus3["HydraulicPlantME"]))
     me = md.modelExchange
@@ -81,7 +87,8 @@ def test_model_description_of_the_me_plant(fmus3):
     states = [d.variable.derivative.name for d in md.derivatives]
     assert states == ["x", "v", "p1", "p2"]
     assert [u.variable.name for u in md.eventIndicators] == [
-        "z_valve", "z_slip", "z_stop_lo", "z_stop_hi", "z_break_lo", "z_break_hi"]
+        "z_slip", "z_stop_lo", "z_stop_hi", "z_break_lo", "z_break_hi"]
+    assert v_u_is_discrete(md)
     v = {x.name: x for x in md.modelVariables}
     # the FMI 2.0 plant's parameter names (bench.fmi.master.plant_parameters applies)
     for name in M.plant_parameters(M.experiment(ssp.experiment_of("force_sine_20hz").scenario)):
@@ -190,7 +197,8 @@ def test_me_plant_in_the_closed_loop_stays_in_the_reference_tube(name, rtol, fmu
         t = r.tube
         got = ssp.trace_of(rec)[t.variable]
         diff = np.max(np.abs(got - np.interp(rec["time"], ref.time, ref.data[t.variable])))
-        assert diff < (0.01 if rtol <= 1e-9 else 0.5) * t.half_width, \
+        # (fmpy's default rtol 1e-5: u, through the sampled force law, uses 2/3 of the tube)
+        assert diff < (0.01 if rtol <= 1e-9 else 0.75) * t.half_width, \
             (t.variable, diff, t.half_width)
     if name == "position_sine_8.5hz":
         assert stats["roots"].get("z_slip", 0) >= 10 and stats["state_events"] >= 10

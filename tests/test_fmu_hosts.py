@@ -382,3 +382,38 @@ def test_fifty_fmusim_runs_with_numba_exit_cleanly(fmus, tmp_path):
         if proc.returncode != 0:
             bad.append((i, proc.returncode, (proc.stdout + proc.stderr)[-300:]))
     assert not bad, bad
+
+
+# --- Model Exchange in stock fmusim with CVode ----------------------------------------------------
+@pytest.mark.parametrize("name", ["position_sine_8.5hz", "force_sine_20hz"])
+def test_fmusim_me_cvode_replays_the_reference_inside_its_tube(fmus, name, tmp_path):
+    """Issue 12 item 6: the ME plant in stock fmusim (CVode, a plain Debian Python), fed the
+    stored reference's valve command u, gives the reference's x, v, p1, p2, F inside the
+    stored tube.  (Was: 'cvRcheck2 Root found at and very near t' at the first breakaway;
+    and u interpolated linearly by the importer, 1 % off the bench's held u.)"""
+    _debian_python()
+    import numpy as np
+
+    from bench.fmi import master as M
+    from bench.verify import reference as R
+    from bench.verify import tube
+    case = R.get_case(name)
+    ref = R.load_reference(name)
+    params = M.plant_parameters(M.experiment(case.scenario))
+    with open(tmp_path / "u.csv", "w") as f:
+        f.write("time,u\n")
+        for t, u in zip(ref.time, ref.data["u"]):
+            f.write(f"{float(t)!r},{float(u)!r}\n")
+    starts = []
+    for k, v in params.items():
+        if k != "n_sub":
+            starts += ["--start-value", k, repr(float(v))]
+    proc = _fmusim(fmus["HydraulicPlantME"], tmp_path / "out.csv", float(ref.time[-1]),
+                   tmp_path / "u.csv", interface="me",
+                   extra=["--solver", "cvode", "--tolerance", "1e-9", *starts])
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    got = np.genfromtxt(tmp_path / "out.csv", delimiter=",", names=True)
+    assert got["time"][-1] == pytest.approx(ref.time[-1])
+    for var in ("x", "v", "p1", "p2", "F"):
+        r = tube.compare(var, ref.time, ref.data[var], got["time"], got[var])
+        assert r.passed, (var, r.max_excursion, r.half_width)

@@ -6,30 +6,43 @@ solver; the derivatives are :func:`hydroservo.plant.rhs` of the current
 state, friction mode and held command (u saturated to +-u_max as
 :func:`hydroservo.plant.advance` does).  The friction mode (+1/-1 sliding,
 0 stuck: :mod:`hydroservo.friction`) is a discrete state, changed at
-events.  Event indicators (variables ``z_*``, in ModelStructure):
+events.
 
-- ``z_valve``     u: the valve's sign change (the orifices of eqs. (1)-(2)
-  switch with the sign of u; u is piecewise constant in the bench, so this
-  crosses at the input events);
-- ``z_slip``      mode*v while sliding (> 0; 1 while stuck): the velocity
-  reaches zero, stick or reverse;
+The valve command ``u`` is a *discrete* input: importers change it only at
+events and hold it in between (zero-order hold, the bench's sampled-data
+convention), so the result does not depend on how a tool would interpolate
+a continuous input (fmusim, fmpy and the bench agree).  At an event where u
+changed, or the friction mode changed, the FMU reports
+``valuesOfContinuousStatesChanged``: the right-hand side jumped there, and
+the importer restarts its solver (CVode's root finder then starts afresh).
+
+Event indicators (variables ``z_*``, in ModelStructure):
+
+- ``z_slip``      mode*v + V_EVENT while sliding (V_EVENT = 1e-9 m/s; 1 while
+  stuck): the velocity reaches zero, stick or reverse.  The offset keeps the
+  indicator off zero right after a breakaway, where the piston starts at
+  v = 0 with no net force (the breakaway force equals the Coulomb force):
+  mode*v alone stays identically zero across that event, which stops CVode
+  ("root found at and very near t");
 - ``z_stop_lo``   x while sliding towards the cap end (mode -1), else 1;
 - ``z_stop_hi``   stroke - x while sliding towards the rod end (mode +1), else 1;
 - ``z_break_lo``  F - lo while stuck (lo = -breakaway_neg; 1 at the cap-end
   stop, where the band is open), else 1;
 - ``z_break_hi``  hi - F while stuck, else 1.
 
+(The valve's sign change needs no indicator: u changes only at events.)
 Every indicator is positive between events.  In event mode
 (``update_discrete_states``) the transitions are decided from the state,
-as the fixed-step integrator does: sliding with mode*v <= 0 -> v = 0 and
-the mode at rest (:func:`hydroservo.friction.mode_at_rest`); an end stop
-crossed -> x on the stop, v = 0 (inelastic impact), mode at rest; stuck with
-F on or outside the band edge -> sliding towards F.  (CVode returns the
-root at the first point where the indicator has changed sign *or is zero*;
-an indicator exactly zero at the restart is not reported again when it
-then goes negative, so "on the edge" must count as crossed.)  While stuck
-the FMU holds x and v exactly (set_continuous_states), as the fixed-step
-integrator does: solver noise must not move a piston off an end stop.
+as the fixed-step integrator does: sliding with mode*v <= -V_EVENT
+-> v = 0 and the mode at rest (:func:`hydroservo.friction.mode_at_rest`); an
+end stop crossed -> x on the stop, v = 0 (inelastic impact), mode at rest;
+stuck with F on or outside the band edge -> sliding towards F.  (CVode
+returns the root at the first point where the indicator has changed sign
+*or is zero*; an indicator exactly zero at the restart is not reported again
+when it then goes negative, so "on the edge" must count as crossed.)  While
+stuck the FMU holds x and v exactly (set_continuous_states), as the
+fixed-step integrator does: solver noise must not move a piston off an end
+stop.
 """
 import math
 
@@ -42,7 +55,10 @@ from hydroservo_fmi3 import (F_DESCRIPTION, OUTPUTS, Fmi3Causality, Fmi3Initial,
 #: Nominal magnitudes of the states (the importer's absolute tolerances are
 #: scaled with them): m, m/s, Pa, Pa.
 NOMINALS = [0.1, 0.01, 1.0e6, 1.0e6]
-INDICATORS = ("z_valve", "z_slip", "z_stop_lo", "z_stop_hi", "z_break_lo", "z_break_hi")
+INDICATORS = ("z_slip", "z_stop_lo", "z_stop_hi", "z_break_lo", "z_break_hi")
+#: Offset of the slip indicator (m/s): a stick or reversal is an event when
+#: mode*v falls below -V_EVENT (see the module docstring).
+V_EVENT = 1e-9
 
 
 class DiscreteUpdate:
@@ -70,7 +86,7 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
                             "friction mode and end stops by event indicators")
         from hydroservo.jit import np
         from hydroservo.plant import Plant
-        self.declare_common()
+        self.declare_common(Fmi3Variability.discrete)
         P = fs.plant_vector_from({}, "nominal rig")
         pl = Plant(P, Ts=fs.DEFAULT_STEP)
         self._P = P
@@ -121,6 +137,7 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
         self._mode = int(pl.mode)
         self._x_stuck = float(self._y[0])
         self._ready = True
+        self._u_event = self._u
 
     def _u_sat(self):
         u = self._u
@@ -142,11 +159,8 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
         from hydroservo.parameters import A1, A2, STROKE
         y = self._y
 
-        def z_valve():
-            return self._u_sat()
-
         def z_slip():
-            return self._mode * y[1] if self._mode != 0 else 1.0
+            return self._mode * y[1] + V_EVENT if self._mode != 0 else 1.0
 
         def z_stop_lo():
             return y[0] if self._mode < 0 else 1.0
@@ -170,8 +184,7 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
             F, (_, hi) = band()
             return hi - F if math.isfinite(hi) else 1.0
 
-        return ((z_valve, "1", "valve command u (sign change switches the orifices)"),
-                (z_slip, "m/s", "mode*v while sliding, 1 while stuck"),
+        return ((z_slip, "m/s", "mode*v + 1e-9 m/s while sliding, 1 while stuck"),
                 (z_stop_lo, "m", "x while sliding towards the cap-end stop, else 1"),
                 (z_stop_hi, "m", "stroke - x while sliding towards the rod-end stop, else 1"),
                 (z_break_lo, "N", "F + breakaway_neg while stuck, else 1"),
@@ -221,7 +234,12 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
         if not self._ready or self._failed:
             return DiscreteUpdate(False)
         try:
-            return DiscreteUpdate(self._transition())
+            mode = self._mode
+            changed = self._transition()
+            # the right-hand side jumped (new u, new friction mode): restart the solver
+            changed = changed or mode != self._mode or self._u != self._u_event
+            self._u_event = self._u
+            return DiscreteUpdate(changed)
         except Exception as exc:
             self.fail(f"event update at t = {self.time!r} s: {exc!r}")
             return DiscreteUpdate(False)
@@ -239,7 +257,7 @@ class HydraulicPlantME(PlantBase3, Fmi3SlaveBase, ModelExchange):
                 stop = 0.0
             elif m > 0 and y[0] >= P[STROKE]:
                 stop = P[STROKE]
-            if stop is not None or m * y[1] <= 0.0:
+            if stop is not None or m * y[1] + V_EVENT <= 0.0:
                 if stop is not None:
                     y[0] = stop
                 else:

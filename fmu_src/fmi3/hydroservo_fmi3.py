@@ -103,18 +103,22 @@ class PlantBase3(Fmi3SlaveBase):
         self._params.append(vr)
         return vr
 
-    def declare_common(self):
-        """time, u; the plant parameters as in the FMI 2.0 HydraulicPlant."""
+    def declare_common(self, u_variability=Fmi3Variability.continuous):
+        """time, u; the plant parameters as in the FMI 2.0 HydraulicPlant.  ``u`` is
+        continuous for co-simulation and discrete for Model Exchange (changed only
+        at events: importers hold it, as the bench's sampled-data loop does)."""
         self._register(Float64, "time", lambda: self.time, None, Fmi3Causality.independent,
                        Fmi3Variability.continuous, "simulation time", unit="s")
         self._u = 0.0
 
         def set_u(x):
             self._u = float(x)
+        held = u_variability != Fmi3Variability.continuous
         self.vr_u = self._register(Float64, "u", lambda: self._u, set_u, Fmi3Causality.input,
-                                   Fmi3Variability.continuous,
-                                   "valve command, normalised to [-1, 1] (saturated at +-u_max)",
-                                   unit="1")
+                                   u_variability,
+                                   "valve command, normalised to [-1, 1] (saturated at +-u_max)"
+                                   + ("; discrete: set at events and held between them" if held
+                                      else ""), unit="1")
         self._inputs.append(self.vr_u)
 
     def declare_parameters(self, n_sub=False):

@@ -295,13 +295,29 @@ def _start_warming():
             exe = cand
             break
     if exe is None:
+        lock.unlink(missing_ok=True)
         return
+    import shutil
     import subprocess
+    # the warm-up runs on a copy of this package: the FMU's unzipped folder
+    # may be gone before it has finished (fmpy deletes it after a run)
+    core = Path(CACHE_DIR) / "core"
+    try:
+        tmp = Path(CACHE_DIR) / f"core.{os.getpid()}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(_HERE, tmp / "hydroservo",
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        shutil.rmtree(core, ignore_errors=True)
+        tmp.rename(core)
+    except OSError:
+        lock.unlink(missing_ok=True)
+        return
     env = dict(os.environ, HYDROSERVO_JIT="on", HYDROSERVO_JIT_WARM="0",
-               PYTHONPATH=os.pathsep.join([str(_HERE.parent)] + [p for p in sys.path if p]))
+               PYTHONPATH=os.pathsep.join([str(core)] + [p for p in sys.path
+                                                         if p and Path(p) != _HERE.parent]))
     code = ("import os, hydroservo.jit as j\n"
             "try:\n    j.warm()\nfinally:\n"
-            "    try: os.remove(os.path.join(j.CACHE_DIR, 'WARMING'))\n"
+            f"    try: os.remove({str(lock)!r})\n"
             "    except OSError: pass\n")
     try:
         subprocess.Popen([exe, "-c", code], env=env, stdin=subprocess.DEVNULL,
