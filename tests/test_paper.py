@@ -136,17 +136,18 @@ def _png_size(path):
     return struct.unpack(">II", head[16:24])
 
 
-def test_figures_are_2x_with_readable_legends(report):
-    """PNGs at 2x resolution (160 dpi: an 8-inch figure is 1280 px wide); legend
-    text of 9 pt or more (it was 7 pt at 80 dpi: 6 px)."""
+def test_figures_are_2x_with_readable_legends(res, tmp_path):
+    """The report's PNGs at 2x resolution (160 dpi: an 8-inch figure is 1280 px
+    wide; --quick writes 1x); legend text of 9 pt or more (it was 7 pt at
+    80 dpi: 6 px)."""
     from bench.apps.paper import figures
-    out, _ = report
-    assert figures.DPI >= 160
+    written = figures.write_figures(res, tmp_path, dpi=figures.DPI)
+    assert {name for name, _, _ in written} >= set(FIGURES)
     for name in FIGURES:
-        w, h = _png_size(out / name)
+        w, h = _png_size(tmp_path / name)
         assert w >= 1280, (name, w)
     plt = figures._plt()
-    assert plt.rcParams["legend.fontsize"] >= 9
+    assert plt.rcParams["legend.fontsize"] >= 9 and figures.DPI >= 2 * figures.DPI_QUICK
 
 
 def test_each_figure_sits_with_its_claims(report):

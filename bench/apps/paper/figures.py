@@ -1,4 +1,5 @@
-"""The report's figures in the manner of the paper's Figs. 3-26 (PNG, 2x resolution).
+"""The report's figures in the manner of the paper's Figs. 3-26 (PNG, 2x resolution;
+1x for the reduced catalogue).
 
 Units as in the rest of the report: positions and position errors in mm,
 forces in N, pressures in kPa, time in s.
@@ -14,10 +15,12 @@ from .catalogue import COLUMN_TITLES, FORCE_FREQS, POSITION_FREQS, fmt_freq
 from .claims import PAPER, S as SETTLING_Q, fmt_value
 from .measures import WAVE_DETECT
 
-__all__ = ["DPI", "write_figures", "true_plant"]
+__all__ = ["DPI", "DPI_QUICK", "write_figures", "true_plant"]
 
-#: Resolution of the PNGs: 2x the 80 dpi of a screen figure.
+#: Resolution of the PNGs: 2x the 80 dpi of a screen figure (the reduced
+#: catalogue, --quick, writes them at 1x: a quick look, a quarter of the pixels).
 DPI = 160
+DPI_QUICK = 80
 
 
 def _plt():
@@ -29,10 +32,10 @@ def _plt():
     return plt
 
 
-def _save(fig, path):
+def _save(fig, path, dpi=DPI):
     plt = _plt()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
 
@@ -55,14 +58,17 @@ def _pos_panel(ax, run, ref=True, nominal=None, title=None):
     ax.grid(True, lw=0.3)
 
 
-def write_figures(res, out, say=None):
+def write_figures(res, out, say=None, dpi=None):
     """The PNGs of the report (2x resolution); returns [(file name, caption, section)]."""
     plt = _plt()
     figs = []
     R, N, S = res.runs["rig"], res.runs["nominal"], res.runs["sim"]
 
+    if dpi is None:
+        dpi = DPI_QUICK if res.quick else DPI
+
     def add(name, fig, caption, section):
-        _save(fig, out / name)
+        _save(fig, out / name, dpi)
         figs.append((name, caption, section))
         if say:
             say(f"paper: figure {out / name}", flush=True)

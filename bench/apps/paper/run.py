@@ -18,8 +18,9 @@ paper's 0.4 s settling; PD kV = 0.6 s/m); the gain the paper's own tuning
 procedure keeps is measured and reported beside it.
 
 Reduced catalogue (``quick``, for the tests and a first look): the sine
-runs above 2 Hz last 1.5 s and the force runs 0.5 s, the settling spread
-uses 3 sensor-noise seeds instead of 10; the 2 Hz sines, the steps, the
+runs above 2 Hz last 1.5 s and the force runs 0.5 s (1.1 s at 2 Hz: two
+periods for the fit), the settling spread uses 3 sensor-noise seeds instead
+of 10, the figures are written at 1x resolution; the 2 Hz sines, the steps, the
 path and the identification stay in full (a shorter sweep biases beta by
 ~10 %, and the 2 Hz errors need several periods).
 """
