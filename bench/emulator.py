@@ -24,6 +24,9 @@ from hydroservo.errors import ParameterError
 from hydroservo.line import derive_line_parameters
 from hydroservo.plant import check_plant_parameters, substeps
 
+__all__ = ["EFFECTS", "OUTSIDE_EFFECTS", "EffectParameter", "Effect", "Sensors", "RigEmulator",
+           "parse_effects", "check_effect", "apply_effects", "rig_effects", "sensor_offsets", "jitter"]
+
 
 @dataclass(frozen=True)
 class EffectParameter:
@@ -232,6 +235,34 @@ def sensor_offsets(effects):
     return off
 
 
+def rig_effects(rig):
+    """The ``[effects.NAME]`` tables of a rig TOML (e.g. one written by ``diagnose --export``), checked.
+
+    Returns {name: {param: value}} with defaults filled; raises ParameterError
+    naming the file, effect and parameter for an unknown or out-of-limits one.
+    """
+    raw = getattr(rig, "_cache", {}).get("effects") or {}
+    out = {}
+    for name, params in raw.items():
+        if name not in EFFECTS or not isinstance(params, dict):
+            raise ParameterError(f"{rig.source}: [effects.{name}]: unknown effect (known: {', '.join(EFFECTS)})")
+        vals = EFFECTS[name].defaults()
+        for k, v in params.items():
+            try:
+                EFFECTS[name].spec(k)
+            except KeyError:
+                raise ParameterError(f"{rig.source}: [effects.{name}] has no parameter '{k}'") from None
+            if not isinstance(v, (int, float)) or isinstance(v, bool):
+                raise ParameterError(f"{rig.source}: [effects.{name}] {k} = {v!r} is not a number")
+            vals[k] = float(v)
+        try:
+            check_effect(name, vals)
+        except ParameterError as exc:
+            raise ParameterError(f"{rig.source}: {exc}") from None
+        out[name] = vals
+    return out
+
+
 def apply_effects(P, effects):
     """Plant vector with the effects switched on (returns (P, sensor delay))."""
     P = np.array(P, dtype=float)
@@ -299,6 +330,8 @@ class RigEmulator:
     jitter: float = 0.0
 
     def __post_init__(self):
+        # effects stored in the rig file ([effects.NAME], e.g. from diagnose --export) come first
+        self.effects = {**rig_effects(self.rig), **(self.effects or {})}
         if self.sensors is None:
             self.sensors = Sensors.for_rig(self.rig)
         self.rng = np.random.default_rng(self.seed)

@@ -1,12 +1,29 @@
-"""The blind test of the diagnosis: emulated rigs with a withheld effect.
+"""The blind test of the diagnosis: emulated rigs with withheld effects.
 
-Each case draws a rig from the emulator: one effect (or none) with a size
-drawn within its documented range, +-1..3 % nuisance tolerance on every
-nominal parameter, sensor noise and 16-bit quantisation; it records a
-training trace (``excite``) and a held-out trace with a different
-excitation (``check``) as trace files, and runs the diagnosis on those files
-alone.  The effect settings are kept in a separate file the diagnosis never
-reads.  Cases run in parallel in a process pool.
+Each case draws a rig from the emulator: nothing, one effect, two effects at
+once, a weak effect, or an effect *outside* the diagnosis' classes (its
+truth is "unexplained"), with sizes drawn within the effects' soft ranges,
++-1..3 % nuisance tolerance on every nominal parameter, sensor noise and
+16-bit quantisation.  It records a training trace (``excite``) and a held-out
+trace with a different excitation (``check``) as trace files and runs the
+diagnosis on those files alone; the settings are kept in ``withheld.json``,
+which the diagnosis never reads.  Cases run in a process pool (one replay
+thread each), each result is appended to ``cases.jsonl`` as it arrives, and
+a campaign resumes from that file.
+
+Groups (``groups=``):
+
+- ``single``: each class at full size (strength 1);
+- ``none``: tolerances, noise and quantisation only (false attribution);
+- ``two``: two effects of different classes; right when both are named;
+- ``outside``: viscous friction, return-line back pressure, a p2 transducer
+  offset (:data:`bench.emulator.OUTSIDE_EFFECTS`); right when "unexplained";
+- ``weak``: each class at strengths 0.25, 0.5, 0.75 (the detection table).
+
+Strength s scales an effect towards "off" in its natural coordinate: a
+leakage coefficient, overlap, air fraction, droop or parameter deviation
+times s; a spool lag (1/fn) times s; a line's volume share times s; a
+breakaway excess (ratio - 1) times s; a delay of round(s d) >= 1 samples.
 """
 import csv
 import json
@@ -19,27 +36,36 @@ from pathlib import Path
 import numpy as np
 
 from bench.diagnosis.candidates import ALL_EFFECTS
-from bench.emulator import EFFECTS
+from bench.emulator import EFFECTS, OUTSIDE_EFFECTS
+
+__all__ = ["CLASSES", "GROUPS", "draw_effect", "make_case", "run_case", "plan", "summarise", "blindtest"]
 
 CLASSES = ALL_EFFECTS
+EFFECT_CLASSES = tuple(c for c in CLASSES if c != "none")
+GROUPS = ("single", "none", "two", "outside", "weak")
+WEAK_STRENGTHS = (0.25, 0.5, 0.75)
 #: effect parameters drawn log-uniformly (they span decades)
 _LOG = {("leakage", "C")}
 #: parameter_error: magnitudes drawn away from the tolerance band
 _PARAM_ERROR = {"c_scale": (0.12, 0.35), "beta_scale": (0.12, 0.35), "c_skew": (0.0, 0.15)}
+#: classes combined in two-effect cases (parameter_error is everywhere as tolerance already)
+_PAIRABLE = ("valve_dynamics", "line_dynamics", "stiction", "leakage", "valve_deadband",
+             "entrained_air", "supply_droop", "sensor_delay")
 
 
-def draw_effect(name, rng):
-    """Effect settings of one case: sizes uniform within the documented range."""
+def draw_effect(name, rng, strength=1.0):
+    """Settings {name: {param: value}} of one effect: uniform in its soft range, then weakened."""
     if name == "none":
         return {}
     eff = EFFECTS[name]
     params = {}
+    s = float(strength)
     for p in eff.parameters:
         if name == "parameter_error":
             if p.name in _PARAM_ERROR:
                 lo, hi = _PARAM_ERROR[p.name]
-                mag = rng.uniform(lo, hi)
-                params[p.name] = float(np.clip(1.0 + rng.choice([-1.0, 1.0]) * mag, p.lo, p.hi))
+                mag = s * rng.uniform(lo, hi)
+                params[p.name] = float(np.clip(1.0 + rng.choice([-1.0, 1.0]) * mag, p.hard_lo, p.hard_hi))
             else:
                 params[p.name] = 1.0
         elif p.lo == p.hi or (name == "valve_dynamics" and p.name == "rate"):
@@ -48,24 +74,81 @@ def draw_effect(name, rng):
             params[p.name] = float(math.exp(rng.uniform(math.log(p.lo), math.log(p.hi))))
         elif name == "sensor_delay":
             params[p.name] = float(rng.integers(int(p.lo), int(p.hi) + 1))
+        elif name == "pressure_offset":
+            params[p.name] = float(rng.choice([-1.0, 1.0]) * rng.uniform(p.lo, p.hi))
         else:
             params[p.name] = float(rng.uniform(p.lo, p.hi))
+    if s != 1.0:
+        weaken = {"leakage": ("C",), "valve_deadband": ("u_o",), "entrained_air": ("alpha",),
+                  "supply_droop": ("droop",), "line_dynamics": ("frac",)}
+        for k in weaken.get(name, ()):
+            params[k] *= s
+        if name == "valve_dynamics":
+            params["fn"] = min(params["fn"] / s, eff.spec("fn").hard_hi)
+        elif name == "stiction":
+            for k in ("ratio_pos", "ratio_neg"):
+                params[k] = 1.0 + s * (params[k] - 1.0)
+        elif name == "sensor_delay":
+            params["samples"] = float(max(1, round(s * params["samples"])))
+        elif name in OUTSIDE_EFFECTS:
+            k = eff.parameters[0].name
+            params[k] *= s
     return {name: params}
 
 
-def make_case(case_id, effect, seed, folder):
-    """Record the two traces of one case into folder; returns the truth record."""
+def plan(per_effect=10, n_none=40, n_two=12, n_outside=12, per_weak=3, seed=0, groups=GROUPS,
+         classes=EFFECT_CLASSES):
+    """The campaign's cases: [(case_id, group, [effect names], strength, seed)]."""
+    ss = np.random.SeedSequence(seed)
+    jobs = []
+
+    def seeds(n):
+        return [int(v) for v in ss.spawn(1)[0].generate_state(max(n, 1))][:n]
+
+    if "single" in groups:
+        for c in classes:
+            for i, sd in enumerate(seeds(per_effect)):
+                jobs.append((f"single-{c}-{i:03d}", "single", [c], 1.0, sd))
+    if "none" in groups:
+        for i, sd in enumerate(seeds(n_none)):
+            jobs.append((f"none-{i:03d}", "none", [], 1.0, sd))
+    if "two" in groups:
+        rng = np.random.default_rng(seed + 17)
+        for i, sd in enumerate(seeds(n_two)):
+            a, b = rng.choice(_PAIRABLE, 2, replace=False)
+            jobs.append((f"two-{a}+{b}-{i:03d}", "two", [str(a), str(b)], 1.0, sd))
+    if "outside" in groups:
+        for i, sd in enumerate(seeds(n_outside)):
+            e = OUTSIDE_EFFECTS[i % len(OUTSIDE_EFFECTS)]
+            jobs.append((f"outside-{e}-{i:03d}", "outside", [e], 1.0, sd))
+    if "weak" in groups:
+        for c in classes:
+            for s in WEAK_STRENGTHS:
+                for i, sd in enumerate(seeds(per_weak)):
+                    jobs.append((f"weak-{c}-{s:.2f}-{i:03d}", "weak", [c], s, sd))
+    return jobs
+
+
+def make_case(case_id, effect, seed, folder, strength=1.0):
+    """Record the two traces of one case into folder; returns (paths, truth record, emulator).
+
+    ``effect``: a class name, "none", or a list of effect names.
+    """
     from hydroservo.rig import nominal_rig
 
     from bench.emulator import RigEmulator, Sensors
-    from bench.recording import write_record
     from bench.experiment.scenarios import get_scenario
+    from bench.recording import write_record
 
     rng = np.random.default_rng(seed)
     rig = nominal_rig()
-    effects = draw_effect(effect, rng)
+    names = [effect] if isinstance(effect, str) else list(effect)
+    effects = {}
+    for n in names:
+        effects.update(draw_effect(n, rng, strength))
     jitter = float(rng.uniform(0.01, 0.03))
     emu = RigEmulator(rig, effects, Sensors.for_rig(rig), seed=int(rng.integers(1 << 31)), jitter=jitter)
+    folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
     for name in ("excite", "check"):
@@ -74,67 +157,198 @@ def make_case(case_id, effect, seed, folder):
         path = folder / f"{name}.csv"
         write_record(path, rec, rig, sc)
         paths.append(str(path))
-    truth = {"case": case_id, "effect": effect, "settings": emu.describe()}
+    truth = {"case": case_id, "effects": names, "strength": strength, "settings": emu.describe()}
     (folder / "withheld.json").write_text(json.dumps(truth, indent=2, default=float) + "\n")
-    return paths
+    return paths, truth, emu
 
 
-def run_case(case_id, effect, seed, folder):
-    """Make and diagnose one case (in a worker process)."""
-    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+def _parameter_check(res, emu):
+    """Chosen model's recalibrated parameters against the rig's truth: within 5 % or flagged."""
+    from bench.diagnosis.candidates import _INDEX
+    out = {}
+    for k, v in res["parameters"].items():
+        if v["role"] != "recalibrated":
+            continue
+        truth = float(emu.P[_INDEX[k]])
+        err = v["value"] / truth - 1.0 if truth else 0.0
+        out[k] = {"error": float(err), "flagged": bool(v["flags"]), "ok": bool(abs(err) <= 0.05 or v["flags"])}
+    return out
+
+
+def run_case(case_id, group, effects, strength, seed, folder, keep=False):
+    """Make and diagnose one case (in a worker process); returns its result row."""
     from bench.diagnosis.diagnose import diagnose
     from bench.traces import read_trace
 
-    t0 = time.perf_counter()
-    paths = make_case(case_id, effect, seed, Path(folder))
+    t0, c0 = time.perf_counter(), time.process_time()
+    paths, truth, emu = make_case(case_id, effects, seed, Path(folder), strength)
+    if group == "none" or not effects:
+        label = "none"
+    elif group == "outside":
+        label = "unexplained"
+    else:
+        label = effects[0]
+    row = {"case": case_id, "group": group, "truth": label, "truth_effects": list(effects),
+           "strength": strength}
     try:
-        res = diagnose([read_trace(p) for p in paths])
+        res = diagnose([read_trace(p) for p in paths], jobs=1)
     except Exception as exc:  # recorded, not lost
-        return {"case": case_id, "truth": effect, "predicted": "error", "error": repr(exc),
-                "seconds": time.perf_counter() - t0}
+        row.update(predicted="error", error=repr(exc), seconds=time.perf_counter() - t0,
+                   cpu_seconds=time.process_time() - c0)
+        return row
+    named = [s["effect"] for s in res["effects"]] or ([res["effect"]] if res["effect"] not in
+                                                      ("none", "unexplained") else [])
     rank = {e["effect"]: e for e in res["ranking"]}
-    true_shrink = None
-    if effect in rank:
-        true_shrink = rank[effect]["shrink"]
-    elif effect == "none":
-        true_shrink = None
-    return {"case": case_id, "truth": effect, "predicted": res["effect"],
-            "confidence": res["confidence"], "shrink": res["shrink"]["overall"],
-            "true_effect_shrink": true_shrink,
-            "ambiguous_with": [a["effect"] for a in res["ambiguous_with"]],
-            "gap_before": res["gap_before"]["excess"], "gap_after": res["gap_after"]["excess"],
-            "floor": res["noise_floor"]["gap"], "seconds": time.perf_counter() - t0}
+    row.update({
+        "predicted": res["effect"], "named": named,
+        "confidence": res["confidence"], "raw_confidence": res["raw_confidence"],
+        "shrink": res["shrink"]["overall"],
+        "true_effect_shrink": rank[label]["shrink"] if label in rank else None,
+        "ambiguous_with": [a["effect"] for a in res["ambiguous_with"]],
+        "gap_before": res["gap_before"]["excess"], "gap_after": res["gap_after"]["excess"],
+        "floor": res["noise_floor"]["gap"],
+        "remaining_share": res["remaining"]["share_of_recalibrated"],
+        "parameters": _parameter_check(res, emu),
+        "seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
+    })
+    if not keep:
+        for p in paths:
+            for f in (Path(p), Path(p).with_suffix(".json")):
+                try:
+                    f.unlink()
+                except OSError:
+                    pass
+    return row
+
+
+def correct(r):
+    """Whether a case's verdict is right (two-effect cases: both effects named)."""
+    if r["predicted"] == "error":
+        return False
+    if r["group"] == "two":
+        return set(r["truth_effects"]) <= set(r.get("named", []))
+    return r["predicted"] == r["truth"]
+
+
+def verdict_right(r):
+    """Whether the verdict itself is right (what the confidence is about)."""
+    if r["predicted"] == "error":
+        return False
+    if r["group"] == "two":
+        return r["predicted"] in r["truth_effects"]
+    return r["predicted"] == r["truth"]
+
+
+def _calibration(rows, folds=2):
+    """Cross-fitted isotonic calibration: (reliability rows, ECE, final maps fitted on all)."""
+    from bench.diagnosis.calibration import fit_isotonic, kind, reliability
+    rows = [r for r in rows if r["predicted"] != "error"]
+    kinds = sorted({kind(r["predicted"]) for r in rows})
+    cal = np.zeros(len(rows))
+    idx = np.arange(len(rows))
+    for f in range(folds):
+        test = idx % folds == f
+        for k in kinds:
+            tr = [i for i in idx[~test] if kind(rows[i]["predicted"]) == k]
+            te = [i for i in idx[test] if kind(rows[i]["predicted"]) == k]
+            if not te:
+                continue
+            if len(tr) < 3:
+                for i in te:
+                    cal[i] = rows[i]["raw_confidence"]
+                continue
+            xs, ps = fit_isotonic([rows[i]["raw_confidence"] for i in tr], [verdict_right(rows[i]) for i in tr])
+            for i in te:
+                cal[i] = float(np.interp(rows[i]["raw_confidence"], xs, ps))
+    right = [verdict_right(r) for r in rows]
+    table, ece = reliability(cal, right)
+    raw_table, raw_ece = reliability([r["raw_confidence"] for r in rows], right)
+    maps = {}
+    for k in kinds:
+        sel = [r for r in rows if kind(r["predicted"]) == k]
+        if len(sel) >= 3:
+            xs, ps = fit_isotonic([r["raw_confidence"] for r in sel], [verdict_right(r) for r in sel])
+            maps[k] = {"raw": xs, "p": ps, "n": len(sel)}
+    return {"table": table, "ece": ece, "raw_table": raw_table, "raw_ece": raw_ece,
+            "folds": folds, "cases": len(rows)}, maps
 
 
 def summarise(rows):
-    """Confusion matrix, per-class accuracy, false attribution, shrinks."""
+    """Per-group top-1, confusion of single effects, false attribution, two-effect, outside,
+    weak-effect detection, parameter check and calibration."""
     labels = list(CLASSES) + ["unexplained", "error"]
-    idx = {c: i for i, c in enumerate(labels)}
+    li = {c: i for i, c in enumerate(labels)}
+    single = [r for r in rows if r["group"] in ("single", "none")]
     M = np.zeros((len(CLASSES), len(labels)), dtype=int)
-    for r in rows:
-        M[idx[r["truth"]], idx[r["predicted"]]] += 1
+    for r in single:
+        M[li[r["truth"]], li[r["predicted"]]] += 1
     acc = {}
     for c in CLASSES:
-        n = M[idx[c]].sum()
-        acc[c] = float(M[idx[c], idx[c]] / n) if n else float("nan")
-    valid = [a for a in acc.values() if not math.isnan(a)]
-    none_rows = [r for r in rows if r["truth"] == "none"]
-    false_attr = (float(np.mean([r["predicted"] not in ("none", "unexplained") for r in none_rows]))
-                  if none_rows else float("nan"))
-    shrink = {}
-    for c in CLASSES:
-        if c == "none":
-            continue
-        rs = [r for r in rows if r["truth"] == c]
+        n = M[li[c]].sum()
+        if n:
+            acc[c] = float(M[li[c], li[c]] / n)
+    sing_eff = [acc[c] for c in EFFECT_CLASSES if c in acc]
+    none_rows = [r for r in rows if r["group"] == "none"]
+    out = {"labels": labels, "confusion": M.tolist(), "per_class_accuracy": acc,
+           "macro_top1_single": float(np.mean(sing_eff)) if sing_eff else float("nan"),
+           "macro_top1": float(np.mean(list(acc.values()))) if acc else float("nan"),
+           "none_cases": len(none_rows),
+           "false_attribution_none": (float(np.mean([r["predicted"] not in ("none", "unexplained")
+                                                     for r in none_rows])) if none_rows else float("nan")),
+           "cases": len(rows), "groups": {}}
+    for g in GROUPS:
+        rs = [r for r in rows if r["group"] == g]
         if rs:
-            ts = [r["true_effect_shrink"] for r in rs if r["true_effect_shrink"] is not None]
-            shrink[c] = {"median_shrink": float(np.median([r["shrink"] for r in rs])),
-                         "median_true_effect_shrink": float(np.median(ts)) if ts else float("nan")}
-    return {"labels": labels, "confusion": M.tolist(), "per_class_accuracy": acc,
-            "macro_top1": float(np.mean(valid)) if valid else float("nan"),
-            "false_attribution_none": false_attr, "shrink": shrink,
-            "seconds_per_case": float(np.median([r["seconds"] for r in rows])) if rows else float("nan"),
-            "cases": len(rows)}
+            out["groups"][g] = {"cases": len(rs), "right": int(sum(correct(r) for r in rs)),
+                                "rate": float(np.mean([correct(r) for r in rs]))}
+    two = [r for r in rows if r["group"] == "two"]
+    if two:
+        out["two_effect"] = {"both_named": float(np.mean([correct(r) for r in two])),
+                             "dominant_among_truth": float(np.mean([r["predicted"] in r["truth_effects"] for r in two])),
+                             "cases": [{"case": r["case"], "truth": r["truth_effects"], "named": r.get("named", []),
+                                        "predicted": r["predicted"]} for r in two]}
+    outside = [r for r in rows if r["group"] == "outside"]
+    if outside:
+        per = {}
+        for r in outside:
+            e = r["truth_effects"][0]
+            per.setdefault(e, {})
+            per[e][r["predicted"]] = per[e].get(r["predicted"], 0) + 1
+        out["outside"] = {"unexplained_rate": float(np.mean([r["predicted"] == "unexplained" for r in outside])),
+                          "by_effect": per}
+    # weak-effect detection: class x strength -> rate named right (strength 1 from the single group)
+    det = {}
+    for r in rows:
+        if r["group"] in ("single", "weak") and r["truth"] in EFFECT_CLASSES:
+            d = det.setdefault(r["truth"], {})
+            key = f"{r['strength']:.2f}"
+            n, k = d.get(key, (0, 0))
+            d[key] = (n + 1, k + int(r["predicted"] == r["truth"]))
+    out["detection"] = {c: {s: {"cases": n, "rate": k / n} for s, (n, k) in sorted(v.items())}
+                        for c, v in det.items()}
+    out["smallest_strength_detected_90"] = {
+        c: next((float(s) for s, v in sorted(d.items(), key=lambda kv: float(kv[0])) if v["rate"] >= 0.9
+                 and all(w["rate"] >= 0.9 for s2, w in d.items() if float(s2) >= float(s))), None)
+        for c, d in out["detection"].items()}
+    # chosen-model parameters on one-effect (and no-effect) rigs: within 5 % of the truth or flagged
+    pc = [r for r in rows if r["group"] in ("single", "none") and r.get("parameters")]
+    if pc:
+        names = list(pc[0]["parameters"])
+        out["parameters"] = {
+            "cases": len(pc),
+            "all_ok": float(np.mean([all(v["ok"] for v in r["parameters"].values()) for r in pc])),
+            "per_parameter": {k: {"ok": float(np.mean([r["parameters"][k]["ok"] for r in pc if k in r["parameters"]])),
+                                  "within_5pct": float(np.mean([abs(r["parameters"][k]["error"]) <= 0.05
+                                                                for r in pc if k in r["parameters"]])),
+                                  "flagged": float(np.mean([r["parameters"][k]["flagged"]
+                                                            for r in pc if k in r["parameters"]]))}
+                              for k in names}}
+    cal, maps = _calibration(rows)
+    out["calibration"] = cal
+    out["_maps"] = maps
+    out["seconds_per_case"] = float(np.median([r["seconds"] for r in rows])) if rows else float("nan")
+    out["cpu_seconds_per_case"] = float(np.median([r.get("cpu_seconds", float("nan")) for r in rows])) if rows else float("nan")
+    return out
 
 
 def write_outputs(rows, summary, out):
@@ -150,60 +364,86 @@ def write_outputs(rows, summary, out):
         for c, row in zip(CLASSES, summary["confusion"]):
             w.writerow([c] + row)
     with open(out / "cases.csv", "w", newline="") as fh:
-        keys = ["case", "truth", "predicted", "confidence", "shrink", "true_effect_shrink",
-                "gap_before", "gap_after", "floor", "seconds", "ambiguous_with", "error"]
+        keys = ["case", "group", "truth", "truth_effects", "strength", "predicted", "named", "confidence",
+                "raw_confidence", "shrink", "true_effect_shrink", "remaining_share", "gap_before", "gap_after",
+                "floor", "params_ok", "seconds", "cpu_seconds", "ambiguous_with", "error"]
         w = csv.DictWriter(fh, keys, extrasaction="ignore")
         w.writeheader()
         for r in sorted(rows, key=lambda r: r["case"]):
-            w.writerow({**r, "ambiguous_with": " ".join(r.get("ambiguous_with", []))})
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            w.writerow({**r, "ambiguous_with": " ".join(r.get("ambiguous_with", [])),
+                        "truth_effects": "+".join(r["truth_effects"]), "named": "+".join(r.get("named", [])),
+                        "params_ok": (all(v["ok"] for v in r["parameters"].values())
+                                      if r.get("parameters") else "")})
+    with open(out / "detection.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        strengths = sorted({s for d in summary["detection"].values() for s in d}, key=float)
+        w.writerow(["class"] + [f"strength {s}" for s in strengths] + ["smallest strength detected at 90 %"])
+        for c, d in summary["detection"].items():
+            w.writerow([c] + [f"{d[s]['rate']:.2f} ({d[s]['cases']})" if s in d else "" for s in strengths]
+                       + [summary["smallest_strength_detected_90"].get(c)])
+    with open(out / "reliability.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["confidence bin", "cases", "mean confidence", "fraction right"])
+        for t in summary["calibration"]["table"]:
+            w.writerow([t["bin"], t["n"], f"{t['mean_confidence']:.3f}", f"{t['fraction_correct']:.3f}"])
+    pub = {k: v for k, v in summary.items() if not k.startswith("_")}
+    (out / "summary.json").write_text(json.dumps(pub, indent=2) + "\n")
     M = np.array(summary["confusion"], dtype=float)
     fig, ax = plt.subplots(figsize=(8, 6.5))
     ax.imshow(M / np.maximum(M.sum(axis=1, keepdims=True), 1), cmap="Blues", vmin=0, vmax=1)
     for i in range(M.shape[0]):
         for j in range(M.shape[1]):
             if M[i, j]:
-                ax.text(j, i, int(M[i, j]), ha="center", va="center", fontsize=8)
-    ax.set_xticks(range(len(labels)), labels, rotation=60, ha="right", fontsize=8)
-    ax.set_yticks(range(len(CLASSES)), CLASSES, fontsize=8)
+                ax.text(j, i, int(M[i, j]), ha="center", va="center", fontsize=9)
+    ax.set_xticks(range(len(labels)), labels, rotation=60, ha="right", fontsize=9)
+    ax.set_yticks(range(len(CLASSES)), CLASSES, fontsize=9)
     ax.set_xlabel("predicted")
     ax.set_ylabel("withheld effect")
-    ax.set_title(f"Blind test: macro top-1 {summary['macro_top1']:.2f}, "
-                 f"false attribution {summary['false_attribution_none']:.2f}")
+    ax.set_title(f"Blind test, one effect or none: macro top-1 {summary['macro_top1']:.2f}, "
+                 f"false attribution {summary['false_attribution_none']:.2f}", fontsize=10)
     fig.tight_layout()
-    fig.savefig(out / "confusion.png", dpi=110)
+    fig.savefig(out / "confusion.svg")
     plt.close(fig)
 
 
-def blindtest(per_effect=10, seed=0, out="out/blindtest", workers=2, classes=CLASSES, progress=True):
-    """Run the campaign; returns the summary dict (and writes it into out)."""
-    from tqdm import tqdm
+def blindtest(per_effect=10, seed=0, out="out/blindtest", workers=2, classes=EFFECT_CLASSES, progress=True,
+              groups=GROUPS, n_none=40, n_two=12, n_outside=12, per_weak=3, calibrate=False, keep=False):
+    """Run (or resume) the campaign; returns the summary dict (and writes it into out)."""
+    from bench.progress import Progress
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = []
-    ss = np.random.SeedSequence(seed)
-    seeds = ss.generate_state(per_effect * len(classes))
-    k = 0
-    for c in classes:
-        for i in range(per_effect):
-            case_id = f"{c}-{i:03d}"
-            jobs.append((case_id, c, int(seeds[k]), str(out / "cases" / case_id)))
-            k += 1
+    jobs = plan(per_effect, n_none, n_two, n_outside, per_weak, seed, groups, classes)
+    stream_path = out / "cases.jsonl"
     rows = []
-    stream = open(out / "cases.jsonl", "w", encoding="utf-8")  # each result as it arrives
-    with stream, ProcessPoolExecutor(max_workers=workers) as pool:
-        futs = [pool.submit(run_case, *j) for j in jobs]
-        bar = tqdm(total=len(futs), desc="blind test", unit="case", disable=not progress)
+    if stream_path.exists():
+        ids = {j[0] for j in jobs}
+        for line in stream_path.read_text().splitlines():
+            try:
+                r = json.loads(line)
+            except ValueError:
+                continue
+            if r.get("case") in ids:
+                rows.append(r)
+    done = {r["case"] for r in rows}
+    todo = [j for j in jobs if j[0] not in done]
+    os.environ["NUMBA_NUM_THREADS"] = "1"
+    with open(stream_path, "a", encoding="utf-8") as stream, \
+            ProcessPoolExecutor(max_workers=workers) as pool, \
+            Progress(total=len(jobs), desc="blind test", unit="case", enabled=progress) as bar:
+        bar.update(len(rows))
+        futs = [pool.submit(run_case, *j, str(out / "cases" / j[0]), keep) for j in todo]
         for f in as_completed(futs):
             r = f.result()
             rows.append(r)
             stream.write(json.dumps(r, default=float) + "\n")
             stream.flush()
-            ok = sum(x["predicted"] == x["truth"] for x in rows)
-            bar.set_postfix(correct=f"{ok}/{len(rows)}")
+            bar.set_postfix(right=f"{sum(correct(x) for x in rows)}/{len(rows)}")
             bar.update(1)
-        bar.close()
     summary = summarise(rows)
     write_outputs(rows, summary, out)
+    if calibrate:
+        from bench.diagnosis.calibration import TABLE_FILE
+        TABLE_FILE.write_text(json.dumps({"source": str(stream_path), "cases": len(rows),
+                                          "maps": summary["_maps"]}, indent=1) + "\n")
     return summary

@@ -8,7 +8,8 @@ the elapsed time.  Old and new runs alternate, after one warm-up run each
 (numba compiles into its cache on a first run), so both see the same load;
 the load average is printed before and after.  The old code runs from a git
 worktree (``git worktree add /tmp/old e0c1242``) with PYTHONPATH pointing at
-it.
+it; ``--new`` likewise runs the new code from a worktree (e.g. of HEAD, when
+the shared working tree is mid-edit).
 
     python -m bench.benchmarks.diagnosis_bench [--old /tmp/old] [--repeat 3] [--jobs 2]
     python -m bench.benchmarks.diagnosis_bench --long 600   # a 10-minute trace, new code only
@@ -33,15 +34,17 @@ def _load():
 def run_once(src, traces, out, jobs=None, extra=()):
     """(cpu s, wall s, max RSS MB, exit code) of one diagnose run in a child process."""
     env = dict(os.environ)
-    if src is not None:
-        env["PYTHONPATH"] = f"{src}{os.pathsep}{Path(src) / 'fmu_src'}"
-    cmd = [sys.executable, "-m", "bench", "diagnose", *map(str, traces), "--out", str(out)]
+    src = Path(src).resolve()
+    env["PYTHONPATH"] = f"{src}{os.pathsep}{src / 'fmu_src'}"
+    cmd = [sys.executable, "-m", "bench", "diagnose", *(str(Path(t).resolve()) for t in traces),
+           "--out", str(Path(out).resolve())]
     if jobs is not None:
         cmd += ["--jobs", str(jobs)]
     cmd += ["--quiet", *extra]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    # cwd = the tree: `python -m` puts the working directory first on sys.path
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=src)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -50,8 +53,8 @@ def run_once(src, traces, out, jobs=None, extra=()):
     return cpu, wall, after.ru_maxrss / 1024.0, proc.returncode, proc.stdout.strip().splitlines()[:1]
 
 
-def side_by_side(old, traces, repeat, jobs):
-    new_src = Path(__file__).resolve().parents[2]
+def side_by_side(old, traces, repeat, jobs, new=None):
+    new_src = Path(new) if new else Path(__file__).resolve().parents[2]
     with tempfile.TemporaryDirectory() as tmp:
         print(_load(), flush=True)
         print("warm-up (JIT caches)...", flush=True)
@@ -67,12 +70,12 @@ def side_by_side(old, traces, repeat, jobs):
         print(_load())
     med = {k: (statistics.median(c for c, _ in v), statistics.median(w for _, w in v)) for k, v in res.items()}
     print(f"median old ({old}): CPU {med['old'][0]:.2f} s, wall {med['old'][1]:.2f} s")
-    print(f"median new (this tree, --jobs {jobs}): CPU {med['new'][0]:.2f} s, wall {med['new'][1]:.2f} s")
+    print(f"median new ({new_src}, --jobs {jobs}): CPU {med['new'][0]:.2f} s, wall {med['new'][1]:.2f} s")
     print(f"CPU ratio old/new {med['old'][0] / med['new'][0]:.1f}x; wall ratio {med['old'][1] / med['new'][1]:.1f}x")
     return med
 
 
-def long_trace(seconds, jobs):
+def long_trace(seconds, jobs, new=None):
     """Record a long trace on the emulated rig, then diagnose it (new code): CPU, wall, memory."""
     from hydroservo.rig import nominal_rig
 
@@ -82,7 +85,7 @@ def long_trace(seconds, jobs):
 
     rig = nominal_rig()
     emu = RigEmulator(rig, {"leakage": {"C": 1e-12}}, Sensors.for_rig(rig), seed=3, jitter=0.01)
-    new_src = Path(__file__).resolve().parents[2]
+    new_src = Path(new) if new else Path(__file__).resolve().parents[2]
     with tempfile.TemporaryDirectory() as tmp:
         paths = []
         for name, dur in (("excite", seconds), ("check", 20.0)):
@@ -101,16 +104,17 @@ def long_trace(seconds, jobs):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--old", default="/tmp/old", help="worktree of the old commit (default /tmp/old)")
+    ap.add_argument("--new", default=None, help="tree of the new code (default: this one; e.g. a worktree of HEAD)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--example", default=str(EXAMPLE), help="folder with excite.csv and check.csv")
     ap.add_argument("--long", type=float, default=None, help="diagnose a trace of this many seconds instead")
     a = ap.parse_args(argv)
     if a.long:
-        long_trace(a.long, a.jobs)
+        long_trace(a.long, a.jobs, a.new)
         return 0
     ex = Path(a.example)
-    side_by_side(a.old, [ex / "excite.csv", ex / "check.csv"], a.repeat, a.jobs)
+    side_by_side(a.old, [ex / "excite.csv", ex / "check.csv"], a.repeat, a.jobs, a.new)
     return 0
 
 

@@ -119,7 +119,7 @@ class Candidate:
     n_sub: int = 3         # RK4 sub-steps per sample for the replay (nominal: errors < 0.2 um, 1.1 kPa)
     delays: tuple = (0,)   # command delays (samples) to try
     effect: str = ""       # the effect class it stands for (default: its name)
-    iterations: int = 4    # Gauss-Newton iterations of the screening fit
+    iterations: int = 3    # Gauss-Newton iterations of the screening fit
     reset: tuple = ()      # recalibration parameters restarted from nominal (they absorb the effect)
 
     @property
@@ -185,13 +185,13 @@ EFFECT_CANDIDATES = (
     Candidate("valve_dynamics", "2nd-order spool dynamics between command and opening", (
         _eff("valve_dynamics", "fn", 100.0, log=True),
         _eff("valve_dynamics", "zeta", 0.7, log=True)),
-        grid=((35.0, 0.7), (70.0, 0.7), (150.0, 0.7), (300.0, 0.7)), n_sub=5),
+        grid=((35.0, 0.7), (70.0, 0.7), (150.0, 0.7), (300.0, 0.7)), n_sub=4),
     Candidate("line_dynamics", "lumped lines with a standing-wave mode", (
         _eff("line_dynamics", "f", 195.0, log=True),
         _eff("line_dynamics", "zeta", 0.03, log=True),
         _eff("line_dynamics", "frac", 0.8, lo=0.3)),
-        grid=((120.0, 0.03, 0.8), (160.0, 0.03, 0.8), (195.0, 0.03, 0.8), (230.0, 0.03, 0.8),
-              (195.0, 0.03, 0.5)), n_sub=8, iterations=5),
+        grid=((125.0, 0.03, 0.8), (165.0, 0.03, 0.8), (205.0, 0.03, 0.8), (235.0, 0.03, 0.5)),
+        n_sub=8, iterations=3),
     Candidate("stiction", "Stribeck friction above the Coulomb level, by direction", (
         _eff("stiction", "ratio_pos", 1.5),
         _eff("stiction", "ratio_neg", 1.5),
@@ -217,7 +217,7 @@ EFFECT_CANDIDATES = (
         # polytropic exponent, widened beyond [1, 1.4] as a shape parameter
         _eff("entrained_air", "kappa", 1.2, log=True)),
         grid=((0.002, 1.2), (0.006, 1.2), (0.015, 1.2), (0.035, 1.2), (0.01, 0.7), (0.01, 2.5)),
-        iterations=6),
+        iterations=4),
     Candidate("supply_droop", "supply pressure falling with flow", (
         _eff("supply_droop", "droop", 0.02),),
         grid=((0.02,), (0.06,), (0.15,))),
@@ -237,7 +237,8 @@ class Model:
 
     @property
     def name(self):
-        return "+".join(c.name for c in self.candidates) or "parameter_error"
+        names = [c.name for c in self.candidates] + (["sensor_delay"] if self.delay else [])
+        return "+".join(names) or "parameter_error"
 
     @property
     def classes(self):

@@ -191,7 +191,7 @@ def diagnose(traces, rig=None, progress=None, jobs=None, second=True):
 
     say("recalibrating the nominal parameters (c1..c4, beta, mass, Coulomb, ps, V10, V20)")
     nominal = fitting.Fit(nominal_model, recal, z_nom, float("nan"))
-    recal_fit = fitting.refine(train, nominal_model, z_nom, iterations=5)
+    recal_fit = fitting.refine(train, nominal_model, z_nom, iterations=4)
     P_rec = recal_fit.P(P0)
     g_floor = floor.floor_gap(split.held, P_rec, 0, C.NOMINAL.n_sub, levels)
     ex = lambda g: floor.excess(g, g_floor)  # noqa: E731
@@ -229,7 +229,7 @@ def diagnose(traces, rig=None, progress=None, jobs=None, second=True):
             continue
         say(f"refining {name} jointly with the recalibration [{train.replays} sets replayed]")
         sc = screens[name]
-        rf = fitting.refine(train, sc.model, sc.z, iterations=3)
+        rf = fitting.refine(train, sc.model, sc.z, iterations=3, J0=recal_fit.J)
         rh = fitting.evaluate(held, rf)
         if rh[1] <= held_gap[name][1]:
             refined[k] = (rf, rh)
@@ -248,7 +248,7 @@ def diagnose(traces, rig=None, progress=None, jobs=None, second=True):
         if effect in refined:
             chosen, (r_after, g_after) = refined[effect][0], refined[effect][1]
         else:
-            chosen = fitting.refine(train, screens[name].model, screens[name].z, iterations=3)
+            chosen = fitting.refine(train, screens[name].model, screens[name].z, iterations=3, J0=recal_fit.J)
             r_after, g_after = fitting.evaluate(held, chosen)
         steps.append({"effect": effect, "candidate": name, "held_out_excess": ex(g_after),
                       "shrink": _shrink(ex(g_nom), ex(g_after)),
@@ -273,15 +273,16 @@ def diagnose(traces, rig=None, progress=None, jobs=None, second=True):
                          + (f"{min(gaps2, key=gaps2.get)} improves the held-out excess gap by "
                             f"{100 * gain2:.0f} % (threshold {100 * decision.SECOND_GAIN:.0f} %)" if gaps2 else "none"))
             if e2 is not None:
-                f2 = fitting.refine(train, fits2[e2].model, fits2[e2].z, iterations=2)
+                f2 = fitting.refine(train, fits2[e2].model, fits2[e2].z, iterations=2, J0=chosen.J)
                 r2, g2 = fitting.evaluate(held, f2)
                 if ex(g2) > gaps2[e2]:
                     f2.z = fits2[e2].z
                     r2, g2 = fitting.evaluate(held, f2)
                 prev = ex(g_after)
                 chosen, r_after, g_after = f2, r2, g2
-                steps.append({"effect": e2, "candidate": f2.model.candidates[-1].name if f2.model.candidates
-                              else "sensor_delay", "held_out_excess": ex(g2),
+                steps.append({"effect": e2, "candidate": (f2.model.candidates[-1].name
+                                                          if e2 != "sensor_delay" else "sensor_delay"),
+                              "held_out_excess": ex(g2),
                               "shrink": _shrink(ex(g_nom), ex(g2)), "gain_over_previous": _shrink(prev, ex(g2))})
         if not decision.explained(ex(g_rec), ex(g_after), g_floor):
             partial = {"effect": effect, "effects": [s["effect"] for s in steps],

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .candidates import N_RECAL, Model
-from .replay import predict, project, residuals
+from .replay import basis, predict, project_q, residuals
 
 __all__ = ["Problem", "Fit", "refine", "screen", "evaluate"]
 
@@ -43,6 +43,9 @@ class Problem:
     prior_weight: float      # w^2: cost of a one-sigma prior deviation (mean-square units)
     replays: int = 0         # parameter sets replayed (a work counter)
 
+    def __post_init__(self):
+        self.Q = basis(self.S) if self.S is not None else None
+
     @property
     def N(self):
         return self.win.K * (self.win.W - 5) * 3
@@ -53,7 +56,8 @@ class Problem:
         Ps = np.stack([model.plant_vector(self.P0, values(free, z)) for z in Z])
         self.replays += len(Z)
         pred = predict(self.win, Ps, [model.delay] * len(Z), model.n_sub)
-        return project(residuals(self.win, pred), self.S).reshape(len(Z), -1)
+        r = residuals(self.win, pred)
+        return (project_q(r, self.Q) if self.Q is not None else r).reshape(len(Z), -1)
 
     def prior_terms(self, free, z):
         """(gradient scale vector W (n,), centre z0 (n,)) of the prior (W = 0: flat)."""
@@ -146,11 +150,14 @@ def _sandwich(prob, J, r, H):
     return Hi @ B @ Hi
 
 
-def refine(prob, model, z_start, iterations=5, active=None, tol=1e-4):
+def refine(prob, model, z_start, iterations=5, active=None, tol=1e-4, J0=None):
     """Levenberg-Marquardt fit of a model's free parameters from ``z_start``.
 
-    ``active``: indices of the parameters to fit (default all).  Returns a
-    :class:`Fit` with the last Jacobian and the sandwich covariance.
+    ``active``: indices of the parameters to fit (default all).  ``J0``: a
+    Jacobian (N, m) of the first m parameters from a nearby point (e.g. the
+    recalibration's), used for them in the first iteration instead of m more
+    replays.  Returns a :class:`Fit` with the last Jacobian and the sandwich
+    covariance.
     """
     free = model.free(prob.recal)
     n = len(free)
@@ -163,16 +170,20 @@ def refine(prob, model, z_start, iterations=5, active=None, tol=1e-4):
     cost = _cost(prob, r, z, W, z0)
     mu = 1e-3
     J = None
-    for _ in range(iterations):
-        h = _steps([free[i] for i in act], z[act])
+    for it in range(iterations):
+        reuse = J0.shape[1] if (J0 is not None and it == 0) else 0
+        cols = [i for i in act if i >= reuse]
+        h = _steps([free[i] for i in cols], z[cols])
         Z = []
-        for j, i in enumerate(act):
+        for j, i in enumerate(cols):
             zz = z.copy()
             zz[i] += h[j] if zz[i] + h[j] <= hi[i] else -h[j]
             Z.append(zz)
-        R = prob.residuals(model, Z)
+        R = prob.residuals(model, Z) if Z else np.zeros((0, N))
         J = np.zeros((N, n))
-        for j, i in enumerate(act):
+        if reuse:
+            J[:, :reuse] = J0
+        for j, i in enumerate(cols):
             J[:, i] = (R[j] - r) / (Z[j][i] - z[i])
         Ja = J[:, act]
         H = Ja.T @ Ja / N + np.diag(W[act])
@@ -192,7 +203,7 @@ def refine(prob, model, z_start, iterations=5, active=None, tol=1e-4):
                 improved = True
                 break
             mu *= 8.0
-        if not improved or rel < tol:
+        if (not improved or rel < tol) and not reuse:
             break
     fit = Fit(model, free, z, float(np.sqrt(np.mean(r ** 2))), r, J)
     if J is not None:
@@ -213,9 +224,10 @@ def _varpro(base, W, z0, rc, const=True, zb=None):
     J = base.J
     N = J.shape[0]
     zb = base.z if zb is None else zb
-    H = J.T @ J / N + np.diag(W)
+    if "Hinv" not in base.extra:
+        base.extra["Hinv"] = np.linalg.inv(J.T @ J / N + np.diag(W))
     rhs = rc @ J / N + ((W * (zb - z0))[None, :] if const else 0.0)
-    d = -np.linalg.solve(H, rhs.T).T
+    d = -rhs @ base.extra["Hinv"].T
     rp = rc + d @ J.T
     cost = np.mean(rp ** 2, axis=1) + np.sum(W[None, :] * (zb[None, :] + d - z0[None, :]) ** 2, axis=1)
     return rp, d, cost

@@ -94,6 +94,24 @@ def state_sensitivities(win, P, delay, n_sub):
     return np.stack(cols, axis=-1)
 
 
+def basis(S):
+    """Orthonormal basis (K, N, m) of each window's start-state directions S (K, W', 3, m)."""
+    K = S.shape[0]
+    A = S.reshape(K, -1, S.shape[-1])
+    scale = np.sqrt(np.sum(A ** 2, axis=1, keepdims=True)) + 1e-300
+    Q, _ = np.linalg.qr(A / scale)
+    return Q
+
+
+def project_q(r, Q):
+    """Residuals (S_sets, K, W', 3) minus their part in the span of the basis Q (from :func:`basis`)."""
+    K = Q.shape[0]
+    rr = r.reshape(r.shape[0], K, 1, -1)                    # (sets, K, 1, N)
+    coef = rr @ Q[None]                                     # (sets, K, 1, m)
+    out = rr - coef @ np.swapaxes(Q, 1, 2)[None]            # (sets, K, 1, N)
+    return out.reshape(r.shape)
+
+
 def project(r, S):
     """Residuals (S_sets, K, W', 3) with each window's start-state directions removed."""
     if S is None:
