@@ -924,10 +924,10 @@ class DcpPlantSlave:
                 c2 = clock()
                 if (ch.highest >= want) if want is not None else ch.n_new > n_new:
                     ch.counts["fresh"] += 1
-                    if offset is None or abs(ch.highest - (k + offset)) > 50:
-                        offset = ch.highest - k
                 else:
                     ch.counts["held"] += 1
+                if ch.n_new > n_new and (offset is None or abs(ch.highest - (k + offset)) > 50):
+                    offset = ch.highest - k   # the first command, or the master's ids jumped
                 for c in ins:
                     if c.channel.value is not None:
                         for j, x in zip(c.targets, c.channel.value):
