@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from bench.fmi import master as M
-from bench.interop import ssp
+from bench.interop import cosim, ssp
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ("HydraulicPlant", "HydraulicRig", "NonlinearController", "LinearController", "Trajectory")
@@ -72,7 +72,7 @@ def _fmpy_alone(fmu_dir, model, params, inputs, n, clock):
         u.initialize()
         outs = [v.name for v in u.md.modelVariables if v.causality == "output"]
         vr = [u.var(o).valueReference for o in outs]
-        times, steps = ssp._clock(n, 0.002, clock)
+        times, steps = cosim.CLOCKS[clock](n, 0.002)
         rows = [u.fmu.getReal(vr)]
         for t, h in zip(times, steps):
             if inputs:
@@ -122,7 +122,7 @@ def test_libcosim_closed_loop_from_the_fmus(fmu_dir, exp):
     jac = ssp.run_jacobi(exp, fmu_dir=fmu_dir)
     for comp, names in watch.items():
         for nm in names:
-            vals, _, _ = ssp._real_samples(obs, idx[comp], vrs[comp][nm][0], exp.n + 1)
+            vals, _, _ = cosim._real_samples(obs, idx[comp], vrs[comp][nm][0], exp.n + 1)
             got = vals[1:] if comp == exp.controller_fmu else vals[:exp.n]
             np.testing.assert_array_equal(got, jac[nm], err_msg=f"{comp}.{nm}")
 
@@ -153,7 +153,7 @@ def test_libcosim_runs_the_rig_with_effects_like_fmpy(fmu_dir):
         obs.start_time_series(i, vrs[nm][0], CosimVariableType.REAL)
     assert ex.step(n)
     for j, nm in enumerate(outs):
-        vals, _, _ = ssp._real_samples(obs, i, vrs[nm][0], n + 1)
+        vals, _, _ = cosim._real_samples(obs, i, vrs[nm][0], n + 1)
         np.testing.assert_array_equal(vals, ref_rows[:, j], err_msg=nm)
     assert np.ptp(ref_rows[:, outs.index("v")]) > 0
 
@@ -236,10 +236,12 @@ def _libpython():
     return path
 
 
-def test_ecos_cli_c_host_needs_and_works_with_libpython_preloaded(tmp_path, fmu_dir):
+def test_ecos_cli_c_host_runs_the_ssp_with_and_without_libpython_preloaded(tmp_path, fmu_dir):
     """The Ecos simulator binary (C++) runs the SSP: with LD_PRELOAD of libpython
     it produces the fmpy Jacobi trace (to the CSV's printed precision); without
-    it the pythonfmu binary cannot resolve the Python C API."""
+    LD_PRELOAD and PYTHONPATH the FMUs' status shims load libpython themselves
+    (issue 12; the old FMUs failed with 'undefined symbol: _Py_NoneStruct') and
+    give the same trace."""
     exe = _ecos_cli(tmp_path)
     lib = _libpython()
     path, exp = ssp.write_ssp(SCENARIO, tmp_path / "fs.ssp", duration=0.1)
@@ -262,13 +264,15 @@ def test_ecos_cli_c_host_needs_and_works_with_libpython_preloaded(tmp_path, fmu_
         np.testing.assert_allclose(got, want, rtol=2e-5, atol=1e-5 * np.max(np.abs(want)), err_msg=nm)
     got_u = data[1:, hdr.index(f"{exp.controller_fmu}::u[REAL]")]
     np.testing.assert_allclose(got_u, jac["u"][:m - 1], rtol=2e-5, atol=1e-6, err_msg="u")
-    # without libpython preloaded the FMUs cannot be instantiated
+    # without libpython preloaded, and without PYTHONPATH: the same numbers
+    first = (tmp_path / "fs.csv").read_text()
     env.pop("LD_PRELOAD")
+    env.pop("PYTHONPATH")
     (tmp_path / "fs.csv").unlink()
-    proc = subprocess.run(cmd[:-2] + ["-l", "debug"], cwd=tmp_path, env=env,
-                          capture_output=True, text=True, timeout=300)
-    text = proc.stdout + proc.stderr
-    assert "undefined symbol" in text and "Py" in text, text[-2000:]
+    proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "undefined symbol" not in proc.stdout + proc.stderr
+    assert (tmp_path / "fs.csv").read_text() == first
 
 
 # ----------------------------------------------------------------------------- fmutool
