@@ -111,7 +111,7 @@ def check_file(path: str | Path, what: str = "--out") -> Path:
     path = Path(path)
     if path.is_dir():
         raise OutputError(f"{what} {path}: is a directory, not a file")
-    check_dir(path.parent if str(path.parent) else Path("."), what=f"{what} {path}: folder")
+    check_dir(path.parent if str(path.parent) else Path("."), what=what)
     return path
 
 

@@ -210,13 +210,13 @@ class Target:
 TARGETS = {
     "record": Target("record", lambda i, d: ["record", "check", "--effects", "leakage", "--seed", "3",
                                              "--out", d],
-                     lambda w: w / "rec", check_record, 2.5, 0.3,
+                     lambda w: w / "rec", check_record, 2.0, 0.1,
                      recover=lambda i, d: ["record", "check", "--seed", "4", "--out", d]),
     "identify": Target("identify", lambda i, d: ["identify", i / "open_loop_sweep.csv",
                                                  *sorted(i.glob("const_*.csv")), "--out", d],
-                       lambda w: w / "ident", check_identify, 3.5, 0.2),
+                       lambda w: w / "ident", check_identify, 2.5, 0.1),
     "sweep": Target("sweep", lambda i, d: ["sweep", i / "faults.toml", "--in-process", "--out", d],
-                    lambda w: w / "sweep", check_sweep, 6.0, 3.0,
+                    lambda w: w / "sweep", check_sweep, 4.5, 3.0,
                     recover=lambda i, d: ["sweep", i / "faults.toml", "--in-process", "--resume",
                                           "--out", d]),
     "diagnose": Target("diagnose", lambda i, d: ["diagnose", i / "leaky.csv", "--out", d],
@@ -309,7 +309,7 @@ def campaign(name: str, tries: int, base: Path, seed: int = SEED) -> dict:
     counts = {"tries": 0, "killed": 0, "finished": 0, "survived": 0, "lost": 0}
     problems = []
     for k in range(tries):
-        if name in ("diagnose", "paper"):      # a fresh destination each time
+        if name in ("diagnose", "paper", "sweep"):      # a fresh destination each time
             shutil.rmtree(t.dest(work), ignore_errors=True)
         how = kill_once(t, inputs, work, rng, triggered=bool(k % 2))
         counts["tries"] += 1

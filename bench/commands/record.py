@@ -61,7 +61,7 @@ def run(args):
 
     from bench.emulator import RigEmulator, Sensors, parse_effects
     from bench.experiment.scenarios import get_scenario
-    from bench.outputs import OutputSet, check_dir
+    from bench.outputs import OutputSet, check_file
     from bench.progress import note
     from bench.recording import file_sha256, write_record
     from bench.traces import atomic_write, sidecar_path
@@ -81,7 +81,7 @@ def run(args):
     scenario = get_scenario(args.scenario)
     effects = parse_effects(args.effects)
     directory, trace_name = output_names(args)
-    check_dir(directory)
+    check_file(directory / trace_name)
     stem = trace_name[:-len(".csv")]
     names = [f"{stem}.effects.json", f"{stem}.json", trace_name]   # the trace last: it commits
 
