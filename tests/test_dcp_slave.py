@@ -115,7 +115,7 @@ class Raw:
             self.sock.settimeout(quiet)
             try:
                 data, _ = self.sock.recvfrom(65536)
-            except socket.timeout:
+            except TimeoutError:
                 break
             out.append(dcp.decode(data))
         return out
@@ -294,7 +294,7 @@ def test_output_sequence_ids_count_on_from_the_initial_outputs(raw):
     while time.monotonic() < t_end:
         try:
             data, _ = raw.sock.recvfrom(256)
-        except socket.timeout:
+        except TimeoutError:
             continue
         p = dcp.decode(data)
         if p.type == PduType.DAT_input_output:
@@ -487,7 +487,7 @@ def test_any_layout_with_numeric_conversion(raw):
     while time.monotonic() < t_end:
         try:
             data, _ = raw.sock.recvfrom(256)
-        except socket.timeout:
+        except TimeoutError:
             continue
         p = dcp.decode(data)
         if p.type == PduType.DAT_input_output:
@@ -518,7 +518,7 @@ def _run_raw(raw, seconds, send=None):
     while time.monotonic() < t_end:
         try:
             data, _ = raw.sock.recvfrom(256)
-        except socket.timeout:
+        except TimeoutError:
             continue
         p = dcp.decode(data)
         if p.type == PduType.DAT_input_output:
