@@ -28,7 +28,8 @@ import numpy as np
 from hydroservo import closed_loop
 
 __all__ = ["COL", "METRICS", "peak_error", "rms_error", "settling_time", "steady_state_error",
-           "fit_fundamental", "amplitude_phase", "applicable", "evaluate"]
+           "fit_fundamental", "amplitude_phase", "applicable", "evaluate", "steady_state_start",
+           "tracking_summary"]
 
 #: Columns of a closed-loop record by name.
 COL = {name: i for i, name in enumerate(closed_loop.COLUMNS)}
@@ -312,3 +313,56 @@ def evaluate(rec, scenario, names, settle=None, band_frac=0.02, abs_band=0.0) ->
             ratio, lag = amplitude_phase(t, y, yr, freq, s)
             out[name] = ratio if name == "amplitude_ratio" else lag
     return out
+
+
+def steady_state_start(scenario) -> float:
+    """When the steady state of a scenario starts, s (None: it has none).
+
+    Sine and force-sine scenarios: after the first period (from the second
+    period on); step scenarios: when the last move ends; otherwise None.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    """
+    spec = scenario.spec
+    if scenario.trajectory == "sine" and spec.get("freq"):
+        return 1.0 / float(spec["freq"])
+    if scenario.trajectory == "force_sine" and spec.get("ffreq"):
+        return 1.0 / float(spec["ffreq"])
+    if scenario.trajectory == "moves" and spec.get("moves"):
+        end = max(float(m[0]) + float(m[2]) for m in spec["moves"])
+        return end if end < scenario.duration else None
+    return None
+
+
+def tracking_summary(time, y, y_ref, scenario, unit: str = "m") -> dict:
+    """Max, RMS and steady-state tracking error of one run, for summaries and JSON.
+
+    Parameters
+    ----------
+    time : array
+        Sample times, s.
+    y, y_ref : array
+        Tracked output (x or F) and its reference.
+    scenario : Scenario
+        The scenario (for the steady-state window, :func:`steady_state_start`).
+    unit : str
+        Unit of y ("m" or "N").
+
+    Returns
+    -------
+    dict
+        ``max_error``, ``rms_error``, ``steady_state_error`` (max |e| from
+        ``steady_state_from`` on; None without a steady state),
+        ``steady_state_from`` (s), ``unit``.
+    """
+    t = np.asarray(time, dtype=float)
+    e = np.asarray(y, dtype=float) - np.asarray(y_ref, dtype=float)
+    t0 = steady_state_start(scenario)
+    steady = peak_error(e, t, t0) if t0 is not None and t[-1] >= t0 else None
+    if steady is not None and math.isnan(steady):
+        steady = None
+    return {"max_error": peak_error(e), "rms_error": rms_error(e), "steady_state_error": steady,
+            "steady_state_from": t0 if steady is not None else None, "unit": unit}

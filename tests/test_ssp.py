@@ -206,3 +206,83 @@ def test_cli_unknown_scenario(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "bench", "ssp", "no_such", "--out",
                            str(tmp_path / "x.ssp")], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 2 and "unknown scenario" in proc.stderr
+
+
+# --- issue 12: fmpy.simulate_ssp with the parameters; the Jacobi target ----------------------
+
+def _steady(rec_or_arrays, scenario):
+    from bench import metrics
+    from bench.experiment.scenarios import get_scenario
+    return metrics.tracking_summary(rec_or_arrays["time"], rec_or_arrays["x"],
+                                    rec_or_arrays["x_ref"], get_scenario(scenario))
+
+
+def test_fmpy_simulate_ssp_applies_the_parameters_and_tracks(tmp_path, fmu_dir):
+    """fmpy.simulate_ssp ignores the SSD's inline parameter sets (the issue's 67 mm);
+    with bench.interop.ssp.fmpy_parameter_set they are applied and the loop tracks:
+    from the second period on within 1.5x of the bench's own run (after fmpy's
+    start transient: its connectors start at 0)."""
+    from fmpy.ssp.simulation import simulate_ssp
+
+    from bench.interop import cosim
+    path, exp = ssp.write_ssp("position_sine_4hz", tmp_path / "f.ssp", duration=1.0,
+                              target="jacobi")
+    pset = ssp.fmpy_parameter_set(path)
+    names = {p.name for p in pset.parameters}
+    assert "NonlinearController.kF" in names and "Trajectory.amp" in names
+    assert {p.name: p.value for p in pset.parameters}["NonlinearController.delay_comp"] == "1"
+    res = cosim.run_fmpy_ssp(path, exp)
+    run = master.run_fmus("position_sine_4hz", duration=1.0)
+    bench = _steady(run, "position_sine_4hz")
+    got = _steady(res, "position_sine_4hz")
+    assert got["steady_state_error"] <= 1.5 * bench["steady_state_error"], (got, bench)
+    # the trajectory's parameters reached it: row k holds the references after the step
+    np.testing.assert_allclose(res["x_ref"][:-1], run["x_ref"][1:len(res["x_ref"])], rtol=1e-12)
+    # fmpy without the set: the FMUs' start values, far off the reference (the defect)
+    raw = simulate_ssp(str(path), stop_time=1.0, step_size=exp.Ts)
+    assert np.max(np.abs(raw["HydraulicPlant.x"] - raw["Trajectory.x_ref"])) > 0.02
+
+
+def test_jacobi_target_writes_the_delay_compensation(tmp_path, fmu_dir):
+    def delay_comp(path):
+        root, _ = _ssd(path)
+        for p in root.iter(_ns("ssv:Parameter")):
+            if p.get("name") == "delay_comp":
+                return int(p[0].get("value"))
+        return None
+
+    gs, _ = ssp.write_ssp("position_sine_4hz", tmp_path / "g.ssp", duration=0.1)
+    jac, exp = ssp.write_ssp("position_sine_4hz", tmp_path / "j.ssp", duration=0.1,
+                             target="jacobi")
+    assert delay_comp(gs) == 0 and delay_comp(jac) == 1
+    assert master.controller_parameters(exp)["delay_comp"] == 1
+    with pytest.raises(Exception, match="target master"):
+        ssp.write_ssp("position_sine_4hz", tmp_path / "x.ssp", target="parallel")
+
+
+@pytest.mark.slow
+@needs_libcosim
+@needs_ecos
+@pytest.mark.parametrize("scenario", ["position_sine_4hz", "position_sine_8.5hz"])
+def test_libcosim_and_ecos_track_within_1_5x_of_the_bench_with_the_jacobi_target(
+        tmp_path, fmu_dir, scenario):
+    """Without the compensation the Jacobi masters' steady-state error is more
+    than 1.5x the bench's (2.5x at 4 Hz); with delay_comp = 1 written into the SSP
+    both the max and the steady-state error are within 1.5x."""
+    bench = _steady(master.run_fmus(scenario), scenario)
+    plain, pexp = ssp.write_ssp(scenario, tmp_path / "p.ssp")
+    worse = _steady(ssp.libcosim_record(plain, pexp), scenario)
+    assert worse["steady_state_error"] > 1.5 * bench["steady_state_error"]
+    path, exp = ssp.write_ssp(scenario, tmp_path / "j.ssp", target="jacobi")
+    for rec in (ssp.libcosim_record(path, exp), ssp.ecos_record(path, exp)):
+        got = _steady(rec, scenario)
+        assert got["max_error"] <= 1.5 * bench["max_error"], (got, bench)
+        assert got["steady_state_error"] <= 1.5 * bench["steady_state_error"], (got, bench)
+
+
+def test_cli_fmpy_run_reports_tracking(tmp_path, fmu_dir):
+    proc = subprocess.run([sys.executable, "-m", "bench", "ssp", "position_sine_4hz", "--out",
+                           str(tmp_path / "s.ssp"), "--duration", "0.6", "--target", "jacobi",
+                           "--fmpy"], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "delay_comp = 1" in proc.stdout and "fmpy.simulate_ssp tracking" in proc.stdout

@@ -4,7 +4,8 @@ HELP = "run a scenario through the FMUs and write its trace (CSV + JSON) and a f
 
 
 def add_arguments(p):
-    p.add_argument("scenario", help="scenario name (python -m bench list)")
+    from bench.experiment.options import add_plugin_arguments, add_scenario_arguments
+    p.add_argument("scenario", help="scenario name (python -m bench list, or of --scenario-file)")
     p.add_argument("--controller", choices=["nonlinear", "force", "p", "pd"], default=None,
                    help="controller (default: the scenario's)")
     p.add_argument("--friction", choices=["none", "coulomb", "table"], default=None,
@@ -18,24 +19,45 @@ def add_arguments(p):
     p.add_argument("--in-process", action="store_true",
                    help="run the core in process (closed_loop.simulate) instead of the FMUs")
     p.add_argument("--no-plot", action="store_true", help="do not write the PNG")
+    add_scenario_arguments(p)
+    add_plugin_arguments(p)
 
 
 def run(args):
     from pathlib import Path
 
-    from bench.fmi import master
-    from bench.experiment.scenarios import get_scenario
-    from bench.traces import write_trace
+    from hydroservo.errors import BenchError
     from hydroservo.rig import load_rig
 
-    scenario = get_scenario(args.scenario)
+    from bench import metrics
+    from bench.experiment.experiment import CONTROLLER_FMU, experiment, resolve_scenario, run_in_process
+    from bench.experiment.options import parse_sets, plugin_fmus, split_sets
+    from bench.fmi.freshness import ensure_fmus
+    from bench.fmi.loop import run_fmus
+    from bench.traces import write_trace
+
+    scenario = resolve_scenario(args.scenario, args.scenario_file)
     rig = load_rig(args.rig)
-    exp = master.experiment(scenario, rig, args.controller, args.friction, args.duration)
+    fmus, maps = plugin_fmus(args)
+    if fmus and args.in_process:
+        raise BenchError("--in-process runs the core; it cannot run --controller-fmu/--plant-fmu")
+    controller = args.controller or scenario.controller
+    if controller not in CONTROLLER_FMU:
+        raise BenchError(f"scenario {scenario.name}: unknown controller '{controller}'")
+    overrides, extra = split_sets(parse_sets(args.sets), CONTROLLER_FMU[controller], fmus, maps)
+    exp = experiment(scenario, rig, args.controller, args.friction, args.duration, overrides)
     if args.in_process:
-        rec = master.run_in_process(exp)
+        rec = run_in_process(exp)
     else:
-        fmu_dir = master.ensure_fmus(args.fmu_dir)
-        rec = master.run_fmus(exp, fmu_dir=fmu_dir)
+        needed = [m for m in ("Trajectory", "HydraulicPlant", exp.controller_fmu)
+                  if not (m == "HydraulicPlant" and "plant" in fmus)
+                  and not (m == exp.controller_fmu and "controller" in fmus)]
+        fmu_dir = ensure_fmus(args.fmu_dir, names=tuple(needed))
+        rec = run_fmus(exp, fmu_dir=fmu_dir, fmus=fmus, maps=maps, extra=extra)
+    force = exp.controller == "force"
+    summary = metrics.tracking_summary(rec["time"], rec["F"] if force else rec["x"],
+                                       rec["F_ref"] if force else rec["x_ref"], scenario,
+                                       "N" if force else "m")
     out = Path(args.out)
     csv = out / f"{scenario.name}.csv"
     sidecar = {"experiment": scenario.name, "rate": rig["rate"],
@@ -44,9 +66,15 @@ def run(args):
                "runner": rec.meta.get("runner"),
                "master": rec.meta.get("master", "in process: hydroservo.closed_loop.simulate "
                                                 "(same sampled-data convention)"),
-               "duration": rec.meta["duration"], "n_sub": exp.n_sub}
-    if "fmus" in rec.meta:
-        sidecar["fmus"] = rec.meta["fmus"]
+               "duration": rec.meta["duration"], "n_sub": exp.n_sub,
+               "tracking": summary}
+    for key in ("fmus", "plug_in_fmus", "overrides", "parameters_not_set", "columns_not_provided"):
+        if key in rec.meta:
+            sidecar[key] = rec.meta[key]
+    if extra:
+        sidecar["plug_in_parameters"] = extra
+    if args.scenario_file:
+        sidecar["scenario_file"] = str(args.scenario_file)
     write_trace(csv, rec.as_columns(),
                 comments=[f"scenario {scenario.name}: {scenario.description}",
                           f"controller {exp.controller}, friction estimate {exp.friction}, "
@@ -59,12 +87,15 @@ def run(args):
         from bench.plots import plot_record
         png = plot_record(rec, out / f"{scenario.name}.png")
         print(f"figure:  {png}")
-    emax, erms, unit = master.tracking_errors(rec)
-    what = "force" if unit == "N" else "position"
-    scale, shown = (1.0, "N") if unit == "N" else (1e3, "mm")
+    what = "force" if force else "position"
+    scale, shown = (1.0, "N") if force else (1e3, "mm")
     wall = rec.meta.get("wall_time")
     speed = f", {rec.meta['duration'] / wall:.0f}x real time" if wall else ""
-    print(f"{scenario.name}: {what} tracking error max {emax * scale:.4g} {shown}, "
-          f"rms {erms * scale:.4g} {shown} over {rec.meta['duration']:g} s "
-          f"({exp.controller}, {rec.meta.get('runner')}{speed})")
+    steady = summary["steady_state_error"]
+    steady_txt = (f", steady state {steady * scale:.4g} {shown} (from "
+                  f"{summary['steady_state_from']:.3g} s)" if steady is not None
+                  else ", no steady state")
+    print(f"{scenario.name}: {what} tracking error max {summary['max_error'] * scale:.4g} {shown}"
+          f"{steady_txt}, rms {summary['rms_error'] * scale:.4g} {shown} over "
+          f"{rec.meta['duration']:g} s ({exp.controller}, {rec.meta.get('runner')}{speed})")
     return 0

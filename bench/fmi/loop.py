@@ -24,12 +24,14 @@ it declares (by contract name); the others are listed in the record's
 ``meta["parameters_not_set"]``.
 """
 import time as _time
+from pathlib import Path
 
 import numpy as np
 from hydroservo import trajectory as traj
 
 from bench.experiment import slots
 from bench.experiment.experiment import CONTROLLER_IO, PLANT_OUTPUTS, Experiment, Record, experiment
+from bench.fmi import contract
 from bench.fmi.unit import FmuUnit, fmu_path
 from bench.schemes import drivers
 from bench.schemes.fmu import FmuController, FmuPlant, FmuSource, fmu_layout
@@ -51,7 +53,7 @@ def _parameters(exp, model):
 
 
 def open_units(exp: Experiment, models, fmu_dir=None, suffix: str = "", fmus=None, maps=None,
-               skipped=None) -> dict:
+               skipped=None, extra=None) -> dict:
     """Instantiate, set up, parametrise and initialise FMUs of an experiment.
 
     Parameters
@@ -70,6 +72,9 @@ def open_units(exp: Experiment, models, fmu_dir=None, suffix: str = "", fmus=Non
         ``{model: {contract name: the FMU's name}}`` for plug-in FMUs.
     skipped : dict, optional
         Filled with ``{model: [parameters the plug-in FMU does not declare]}``.
+    extra : dict, optional
+        ``{model: {parameter: value}}`` set after the experiment's (parameters
+        of a plug-in FMU that the bench's tables do not name).
 
     Returns
     -------
@@ -81,7 +86,7 @@ def open_units(exp: Experiment, models, fmu_dir=None, suffix: str = "", fmus=Non
     units = {}
     try:
         for m in models:
-            plug = m in fmus
+            plug = ("plant" if m == "HydraulicPlant" else "controller") if m in fmus else False
             path = fmus[m] if plug else fmu_path(m, fmu_dir)
             units[m] = FmuUnit(m, path, instance_name=f"{m}{suffix}" if suffix else None,
                                rename=maps.get(m), plug_in=plug)
@@ -96,6 +101,8 @@ def open_units(exp: Experiment, models, fmu_dir=None, suffix: str = "", fmus=Non
                     skipped[m] = missing
                 values = {k: v for k, v in values.items() if k not in missing}
             u.set_parameters(values, optional=optional)
+            if extra and extra.get(m):
+                u.set_parameters(extra[m])
         for u in units.values():
             u.initialize()
     except BaseException:
@@ -117,16 +124,19 @@ class FmuLoop:
         The experiment.
     fmu_dir : path, optional
         Directory of the bench's FMUs.
-    fmus, maps : dict, optional
-        Plug-in FMUs and their variable names (see :func:`open_units`).
+    fmus, maps, extra : dict, optional
+        Plug-in FMUs, their variable names and extra parameters, keyed
+        ``plant``/``controller`` or by model name (see :func:`run_fmus`).
     """
 
-    def __init__(self, exp: Experiment, fmu_dir=None, fmus=None, maps=None):
+    def __init__(self, exp: Experiment, fmu_dir=None, fmus=None, maps=None, extra=None):
         self.exp = exp
         self.units = []
         self.skipped = {}
+        fmus, maps, extra = (_by_model(exp, d) for d in (fmus, maps, extra))
         models = ("Trajectory", "HydraulicPlant", exp.controller_fmu)
-        opened = open_units(exp, models, fmu_dir, fmus=fmus, maps=maps, skipped=self.skipped)
+        opened = open_units(exp, models, fmu_dir, fmus=fmus, maps=maps, skipped=self.skipped,
+                            extra=extra)
         self.units = list(opened.values())
         self.traj = opened["Trajectory"]
         self.plant = opened["HydraulicPlant"]
@@ -140,15 +150,21 @@ class FmuLoop:
     def _layout(self):
         """Columns of the working record: each FMU's outputs contiguous, and the
         controller's inputs contiguous (plant's tail + trajectory's head)."""
-        ins, outs = CONTROLLER_IO[self.exp.controller_fmu]
+        if self.ctrl.plug_in:
+            ins, outs = contract.controller_io(self.ctrl)
+        else:
+            ins, outs = CONTROLLER_IO[self.exp.controller_fmu]
+        needed = [n for n in ins if n in PLANT_OUTPUTS]
+        plant_out = contract.plant_io(self.plant, needed) if self.plant.plug_in else PLANT_OUTPUTS
         self.ins, self.outs = ins, outs
-        work = fmu_layout(TRAJ_OUTPUTS, PLANT_OUTPUTS, ins, outs)
-        self.work_columns = work
-        self.plant_order = work[1 + len(outs):1 + len(outs) + len(PLANT_OUTPUTS)]
-        self.traj_order = work[1 + len(outs) + len(PLANT_OUTPUTS):]
+        work = fmu_layout(TRAJ_OUTPUTS, plant_out, ins, outs)
+        self.plant_order = work[1 + len(outs):1 + len(outs) + len(plant_out)]
+        self.traj_order = work[1 + len(outs) + len(plant_out):]
         cols = self.exp.columns()
+        #: Record columns no FMU provides (a plug-in FMU without them): NaN.
+        self.missing = tuple(c for c in cols if c not in work)
+        self.work_columns = tuple(work) + self.missing
         self.columns = cols
-        self.bus = None
 
     def steppers(self, bus) -> tuple:
         """(trajectory, controller, plant) FMU steppers on ``bus``.
@@ -179,6 +195,8 @@ class FmuLoop:
         exp = self.exp
         n, Ts = exp.n, exp.Ts
         bus = drivers.Bus(self.work_columns, n)
+        for c in self.missing:
+            bus.work[:, bus.col[c]] = np.nan
         times, steps = (clock or drivers.uniform_clock)(n, Ts)
         t_s, c_s, p_s = self.steppers(bus)
         t0 = _time.perf_counter()
@@ -203,6 +221,13 @@ class FmuLoop:
         warn = {u.name: u.warnings()[:5] for u in self.units if u.warnings()}
         if warn:
             meta["fmu_warnings"] = warn
+        plug = {u.plug_in: str(u.path) for u in self.units if u.plug_in}
+        if plug:
+            meta["plug_in_fmus"] = plug
+            meta["runner"] = "FMUs through fmpy (plug-in " + ", ".join(
+                f"{role} {Path(p).name}" for role, p in plug.items()) + ")"
+        if self.missing:
+            meta["columns_not_provided"] = list(self.missing)
         if self.skipped:
             meta["parameters_not_set"] = dict(self.skipped)
         if spent is not None:
@@ -273,9 +298,15 @@ class FmuLoop:
         self.units = []
 
 
+def _by_model(exp, d):
+    """Keys ``plant``/``controller`` (the CLI's) as model names."""
+    key = {"plant": "HydraulicPlant", "controller": exp.controller_fmu}
+    return {key.get(k, k): v for k, v in (d or {}).items() if v}
+
+
 def run_fmus(scenario, rig=None, controller=None, friction=None, duration=None,
              fmu_dir=None, timing: bool = False, fmus=None, maps=None, overrides=None,
-             scheme: str = "gauss-seidel", clock=None) -> Record:
+             scheme: str = "gauss-seidel", clock=None, extra=None) -> Record:
     """Run an experiment through the FMUs; returns a Record.
 
     Parameters
@@ -289,12 +320,16 @@ def run_fmus(scenario, rig=None, controller=None, friction=None, duration=None,
     timing : bool
         Time each FMU's share per step (``meta["fmu_time"]``).
     fmus, maps : dict, optional
-        Plug-in FMUs ``{model: path}`` and their names ``{model: {ours: theirs}}``.
+        Plug-in FMUs ``{"plant"|"controller": path}`` and their variable names
+        ``{"plant"|"controller": {contract name: theirs}}`` (docs/INTERFACES.md).
     scheme, clock
         Master scheme and clock (see :meth:`FmuLoop.run`).
+    extra : dict, optional
+        ``{"plant"|"controller": {parameter: value}}``: parameters of a plug-in
+        FMU that the bench's tables do not name.
     """
     exp = experiment(scenario, rig, controller, friction, duration, overrides)
-    loop = FmuLoop(exp, fmu_dir, fmus=fmus, maps=maps)
+    loop = FmuLoop(exp, fmu_dir, fmus=fmus, maps=maps, extra=extra)
     try:
         return loop.run(timing=timing, scheme=scheme, clock=clock)
     finally:

@@ -22,7 +22,7 @@ from hydroservo.errors import BenchError, ParameterError
 
 from bench.fmi.freshness import DEFAULT_FMU_DIR
 
-__all__ = ["FmuUnit", "load_fmu", "fmu_path", "STATUS_NAMES"]
+__all__ = ["FmuDescription", "FmuUnit", "load_fmu", "fmu_path", "STATUS_NAMES"]
 
 
 _EXTRACTED = {}  # (path, mtime_ns, size) -> (unzipdir, model description)
@@ -119,11 +119,101 @@ def _c_logger():
     return _LOGGER[0]
 
 
-class FmuUnit:
+class FmuDescription:
+    """An FMU's model description with the contract's names: variables by
+    contract name (after ``rename``), causality and unit checks.
+
+    Parameters
+    ----------
+    name : str
+        The model's name in the bench (``Trajectory``, ``HydraulicPlant`` ...).
+    path : path
+        The .fmu file.
+    rename : dict, optional
+        ``{contract name: the FMU's variable name}`` (``--map OURS=THEIRS``).
+    plug_in : str or bool
+        A user's FMU: its role (``"controller"``, ``"plant"``); messages then
+        name the variable contract.
+    """
+
+    def __init__(self, name: str, path, rename=None, plug_in=False):
+        self.name = name
+        self.path = Path(path)
+        self.rename = dict(rename or {})
+        self.plug_in = plug_in
+        self.md = load_fmu(path)[1]
+        self.variables = {v.name: v for v in self.md.modelVariables}
+
+    @property
+    def label(self) -> str:
+        """How messages name the FMU."""
+        if self.plug_in:
+            role = self.plug_in if isinstance(self.plug_in, str) else "plug-in"
+            return f"{role} FMU {self.md.coSimulation.modelIdentifier}"
+        return f"FMU {self.name}"
+
+    def var(self, name: str, causality=None):
+        """The model variable of contract name ``name`` (after the ``rename`` map).
+
+        Parameters
+        ----------
+        name : str
+            The variable's name in the contract (docs/INTERFACES.md).
+        causality : tuple of str, optional
+            Accepted causalities; another one raises a BenchError.
+        """
+        theirs = self.rename.get(name, name)
+        v = self.variables.get(theirs)
+        mapped = f" (mapped from '{name}')" if theirs != name else ""
+        if v is None:
+            hint = (f"; map another variable with --map {name}=THEIRS" if self.plug_in
+                    else " (docs/INTERFACES.md names it)")
+            raise BenchError(f"{self.path}: {self.label} has no variable '{theirs}'{mapped}"
+                             f"{hint}")
+        if causality is not None and v.causality not in causality:
+            raise BenchError(f"{self.path}: variable '{theirs}'{mapped} of the {self.label} is "
+                             f"{v.causality}, expected {'/'.join(causality)}")
+        return v
+
+    def has(self, name: str, causality=None) -> bool:
+        """True when the FMU has the contract variable ``name`` (of that causality).
+
+        Parameters
+        ----------
+        name : str
+            Contract name.
+        causality : tuple of str, optional
+            Accepted causalities.
+        """
+        v = self.variables.get(self.rename.get(name, name))
+        return v is not None and (causality is None or v.causality in causality)
+
+    def check_units(self, expected: dict) -> None:
+        """Raise a BenchError when a variable's declared unit differs from the contract's.
+
+        Parameters
+        ----------
+        expected : dict
+            ``{contract name: unit}``; variables without a declared unit pass.
+        """
+        for name, unit in expected.items():
+            if not self.has(name):
+                continue
+            v = self.var(name)
+            declared = v.unit or (v.declaredType.unit if getattr(v, "declaredType", None) else None)
+            if declared and declared != unit and not (unit == "1" and declared in ("", "1")):
+                theirs = self.rename.get(name, name)
+                mapped = f" (mapped from '{name}')" if theirs != name else ""
+                raise BenchError(f"{self.path}: variable '{theirs}'{mapped} of the {self.label} "
+                                 f"has unit '{declared}', the contract wants '{unit}' for "
+                                 f"'{name}' (docs/INTERFACES.md)")
+
+
+class FmuUnit(FmuDescription):
     """One instantiated FMU with its value references and raw FMI entry points."""
 
     def __init__(self, name: str, path, instance_name=None, logging_on: bool = True,
-                 rename=None, plug_in: bool = False):
+                 rename=None, plug_in=False):
         """Instantiate the FMU ``path`` as model ``name``.
 
         Parameters
@@ -138,8 +228,8 @@ class FmuUnit:
             fmi2Instantiate's loggingOn.
         rename : dict, optional
             ``{contract name: the FMU's variable name}`` (``--map OURS=THEIRS``).
-        plug_in : bool
-            A user's FMU (messages name the variable contract).
+        plug_in : str or bool
+            A user's FMU: its role (messages name the variable contract).
         """
         from fmpy import calloc, free
         from fmpy.fmi2 import (
@@ -150,13 +240,8 @@ class FmuUnit:
         )
         from fmpy.logging import addLoggerProxy
 
-        self.name = name
-        self.path = Path(path)
-        self.rename = dict(rename or {})
-        self.plug_in = plug_in
+        super().__init__(name, path, rename, plug_in)
         unzipdir, md = load_fmu(path)
-        self.md = md
-        self.variables = {v.name: v for v in md.modelVariables}
         self.log = []           # (status, category, message) of this instance
         self.status = 0         # worst status seen
         self.instantiated = False
@@ -194,64 +279,6 @@ class FmuUnit:
         self.do_step = proto_step(("fmi2DoStep", lib))
 
     # -- variables
-    def var(self, name: str, causality=None):
-        """The model variable of contract name ``name`` (after the ``rename`` map).
-
-        Parameters
-        ----------
-        name : str
-            The variable's name in the contract (docs/INTERFACES.md).
-        causality : tuple of str, optional
-            Accepted causalities; another one raises a BenchError.
-        """
-        theirs = self.rename.get(name, name)
-        v = self.variables.get(theirs)
-        mapped = f" (mapped from '{name}')" if theirs != name else ""
-        if v is None:
-            hint = (f"; map another variable with --map {name}=THEIRS" if self.plug_in
-                    else " (docs/INTERFACES.md names it)")
-            raise BenchError(f"{self.path}: FMU {self.name} has no variable '{theirs}'{mapped}"
-                             f"{hint}")
-        if causality is not None and v.causality not in causality:
-            raise BenchError(f"{self.path}: variable '{theirs}'{mapped} of {self.name} is "
-                             f"{v.causality}, expected {'/'.join(causality)}")
-        return v
-
-    def has(self, name: str, causality=None) -> bool:
-        """True when the FMU has the contract variable ``name`` (of that causality).
-
-        Parameters
-        ----------
-        name : str
-            Contract name.
-        causality : tuple of str, optional
-            Accepted causalities.
-        """
-        v = self.variables.get(self.rename.get(name, name))
-        return v is not None and (causality is None or v.causality in causality)
-
-    def check_units(self, expected: dict) -> None:
-        """Raise a BenchError when a variable's declared unit differs from the contract's.
-
-        Parameters
-        ----------
-        expected : dict
-            ``{contract name: unit}``; variables without a declared unit pass.
-        """
-        units = {}
-        if self.md.unitDefinitions:
-            units = {u.name: u for u in self.md.unitDefinitions}
-        for name, unit in expected.items():
-            if not self.has(name):
-                continue
-            v = self.var(name)
-            declared = v.unit or (v.declaredType.unit if getattr(v, "declaredType", None) else None)
-            if declared and declared != unit and not (unit == "1" and declared in ("", "1")):
-                raise BenchError(f"{self.path}: variable '{self.rename.get(name, name)}' of "
-                                 f"{self.name} has unit '{declared}', the contract wants "
-                                 f"'{unit}' (docs/INTERFACES.md)")
-        del units
-
     def vr_array(self, names, causality=None) -> tuple:
         """(ctypes array of value references, count) of contract names.
 

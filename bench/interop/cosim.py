@@ -26,7 +26,7 @@ from bench.schemes import drivers
 
 __all__ = ["JACOBI_SCHEME", "CLOCKS", "step_times", "run_jacobi", "run_libcosim",
            "libcosim_record", "ecos_record", "relative_difference", "trace_of",
-           "jacobi_reference", "tube_check"]
+           "jacobi_reference", "tube_check", "run_fmpy_ssp"]
 
 #: Description of libcosim's (and :func:`run_jacobi`'s) master scheme.
 JACOBI_SCHEME = drivers.SCHEMES["jacobi"]
@@ -340,3 +340,39 @@ def tube_check(trace: dict, ref_trace: dict, name: str = "jacobi") -> list:
     """
     from bench.verify import tube
     return tube.compare_traces(ref_trace, trace, ("x", "v", "p1", "p2", "F", "u"))
+
+
+def run_fmpy_ssp(ssp, exp) -> dict:
+    """Run an SSP file with ``fmpy.ssp.simulation.simulate_ssp``, its parameters applied.
+
+    fmpy's SSP master is a Jacobi master too (every component stepped with
+    the connector values of the step before, then the connections applied),
+    with every connector starting at 0 (so the first step of the controller
+    sees x = 0: a start transient the other masters do not have).  The
+    parameters come from :func:`bench.interop.ssp.fmpy_parameter_set`.
+
+    Parameters
+    ----------
+    ssp : path
+        An SSP file written by :func:`bench.interop.ssp.write_ssp`.
+    exp : Experiment
+        The experiment it was written for (stop time, step).
+
+    Returns
+    -------
+    dict
+        ``{name: array}``: ``time`` (the end of each step, s) and every
+        output connector by variable name (x, v, p1, p2, F, x_ref, ..., u).
+    """
+    from fmpy.ssp.simulation import simulate_ssp
+
+    from bench.interop.ssp import fmpy_parameter_set
+    stop = (exp.n - 1) * exp.Ts
+    res = simulate_ssp(str(ssp), stop_time=stop, step_size=exp.Ts,
+                       parameter_set=fmpy_parameter_set(ssp))
+    out = {"time": np.asarray(res["time"]) + exp.Ts}
+    for name in res.dtype.names[1:]:
+        comp, _, var = name.partition(".")
+        if var not in out or comp in ("HydraulicPlant", "Trajectory"):
+            out[var] = np.asarray(res[name], dtype=float)
+    return out

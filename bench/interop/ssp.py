@@ -75,8 +75,8 @@ from bench.experiment.experiment import CONTROLLER_IO, PLANT_OUTPUTS, Experiment
 from bench.fmi.freshness import ensure_fmus
 from bench.fmi.unit import fmu_path
 
-__all__ = ["NS", "PARAMETER_SET", "STEP_NS", "components", "connections", "system_description",
-           "write_ssp", "experiment_of"]
+__all__ = ["NS", "PARAMETER_SET", "STEP_NS", "TARGETS", "components", "connections",
+           "system_description", "write_ssp", "fmpy_parameter_set", "experiment_of"]
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -101,7 +101,34 @@ for _p, _u in NS.items():
 
 
 # --------------------------------------------------------------------------- system
-def components(exp) -> list:
+#: Master schemes an SSP file can be written for: the bench's own
+#: (Gauss-Seidel) and the Jacobi master of libcosim and Ecos.  For ``jacobi``
+#: the controller's one-sample loop-delay compensation (``delay_comp = 1``)
+#: is switched on in the parameter set.
+TARGETS = ("gauss-seidel", "jacobi")
+
+
+def _role_models(exp):
+    return {"plant": "HydraulicPlant", "controller": exp.controller_fmu}
+
+
+def _io(exp, fmus=None, maps=None):
+    """(controller inputs, plant outputs, {model: FmuDescription}) of the
+    experiment; plug-in FMUs checked against the variable contract."""
+    from bench.fmi import contract
+    from bench.fmi.unit import FmuDescription
+    fmus, maps = fmus or {}, maps or {}
+    models = _role_models(exp)
+    descs = {models[r]: FmuDescription(models[r], path, maps.get(r), r) for r, path in fmus.items()}
+    ctrl = descs.get(exp.controller_fmu)
+    ins = contract.controller_io(ctrl)[0] if ctrl else CONTROLLER_IO[exp.controller_fmu][0]
+    plant = descs.get("HydraulicPlant")
+    needed = [n for n in ins if n in PLANT_OUTPUTS]
+    outs = contract.plant_io(plant, needed) if plant else PLANT_OUTPUTS
+    return ins, outs, descs
+
+
+def components(exp, fmus=None, maps=None) -> list:
     """[(component name, model, {parameter: value})] of the experiment, in the
     order the bench steps them (trajectory, controller, plant).
 
@@ -109,27 +136,42 @@ def components(exp) -> list:
     ----------
     exp : Experiment
         The experiment.
+    fmus, maps : dict, optional
+        Plug-in FMUs ``{"plant"|"controller": path}`` and their variable names;
+        a plug-in FMU gets the experiment's parameters it declares.
     """
-    return [("Trajectory", "Trajectory", slots.trajectory_parameters(exp)),
-            (exp.controller_fmu, exp.controller_fmu, slots.controller_parameters(exp)),
-            ("HydraulicPlant", "HydraulicPlant", slots.plant_parameters(exp))]
+    out = [("Trajectory", "Trajectory", slots.trajectory_parameters(exp)),
+           (exp.controller_fmu, exp.controller_fmu, slots.controller_parameters(exp)),
+           ("HydraulicPlant", "HydraulicPlant", slots.plant_parameters(exp))]
+    if fmus:
+        descs = _io(exp, fmus, maps)[2]
+        out = [(c, m, {k: v for k, v in p.items() if m not in descs or descs[m].has(k, ("parameter",))})
+               for c, m, p in out]
+    return out
 
 
-def connections(exp) -> list:
-    """[(start element, start connector, end element, end connector)].
+def connections(exp, fmus=None, maps=None) -> list:
+    """[(start element, start connector, end element, end connector)], in the
+    FMUs' own variable names.
 
     Parameters
     ----------
     exp : Experiment
         The experiment.
+    fmus, maps : dict, optional
+        Plug-in FMUs and their variable names (see :func:`components`).
     """
     ctrl = exp.controller_fmu
-    ins, _ = CONTROLLER_IO[ctrl]
+    ins, _, descs = _io(exp, fmus, maps)
+
+    def name(model, ours):
+        return descs[model].rename.get(ours, ours) if model in descs else ours
+
     out = []
-    for name in ins:
-        src = "HydraulicPlant" if name in PLANT_OUTPUTS else "Trajectory"
-        out.append((src, name, ctrl, name))
-    out.append((ctrl, "u", "HydraulicPlant", "u"))
+    for n in ins:
+        src = "HydraulicPlant" if n in PLANT_OUTPUTS else "Trajectory"
+        out.append((src, name(src, n), ctrl, name(ctrl, n)))
+    out.append((ctrl, name(ctrl, "u"), "HydraulicPlant", name("HydraulicPlant", "u")))
     return out
 
 
@@ -139,9 +181,8 @@ def _model_variables(fmu):
     return {v.name: v for v in md.modelVariables}
 
 
-def system_description(exp, fmus, name=None) -> bytes:
-    """The SystemStructure.ssd of the experiment (bytes); ``fmus`` maps a model
-    name to its FMU file (read for the variables' types and units).
+def system_description(exp, fmus, name=None, plug_ins=None, maps=None) -> bytes:
+    """The SystemStructure.ssd of the experiment (bytes).
 
     Parameters
     ----------
@@ -151,6 +192,8 @@ def system_description(exp, fmus, name=None) -> bytes:
         ``{model: FMU file}`` (read for the variables' types and units).
     name : str, optional
         System name (default: the scenario's).
+    plug_ins, maps : dict, optional
+        Plug-in FMUs ``{"plant"|"controller": path}`` and their variable names.
     """
     name = name or exp.scenario.name
     stop = (exp.n - 1) * exp.Ts
@@ -159,11 +202,11 @@ def system_description(exp, fmus, name=None) -> bytes:
         "name": name, "description": f"{exp.scenario.description}; controller {exp.controller}, "
                                      f"friction estimate {exp.friction}, rig {exp.rig.source}"})
     elements = ET.SubElement(system, _q("ssd", "Elements"))
-    conns = connections(exp)
-    for comp, model, params in components(exp):
+    conns = connections(exp, plug_ins, maps)
+    for comp, model, params in components(exp, plug_ins, maps):
         variables = _model_variables(fmus[model])
         el = ET.SubElement(elements, _q("ssd", "Component"), {
-            "name": comp, "source": f"resources/{model}.fmu",
+            "name": comp, "source": f"resources/{Path(fmus[model]).stem}.fmu",
             "type": "application/x-fmu-sharedlibrary"})
         cons = ET.SubElement(el, _q("ssd", "Connectors"))
         used = [c for c in conns if c[0] == comp or c[2] == comp]
@@ -213,9 +256,9 @@ def system_description(exp, fmus, name=None) -> bytes:
 
 
 def write_ssp(scenario, out, rig=None, controller=None, friction=None, duration=None,
-              fmu_dir=None) -> tuple:
-    """Write the SSP of a scenario (a name, Scenario or Experiment) to ``out``;
-    returns (path, Experiment).
+              fmu_dir=None, target: str = "gauss-seidel", fmus=None, maps=None,
+              overrides=None) -> tuple:
+    """Write the SSP of a scenario (a name, Scenario or Experiment) to ``out``.
 
     Parameters
     ----------
@@ -223,27 +266,73 @@ def write_ssp(scenario, out, rig=None, controller=None, friction=None, duration=
         What to run.
     out : path
         The SSP file to write.
-    rig, controller, friction, duration
+    rig, controller, friction, duration, overrides
         As :func:`bench.experiment.experiment.experiment`.
     fmu_dir : path, optional
         Directory of the FMUs (default build/fmus, built when stale).
+    target : str
+        The master that will run it: ``gauss-seidel`` (the bench's) or
+        ``jacobi`` (libcosim, Ecos, fmpy.simulate_ssp): then the controller's
+        one-sample loop-delay compensation ``delay_comp = 1`` is written into
+        its parameter set.
+    fmus, maps : dict, optional
+        Plug-in FMUs ``{"plant"|"controller": path}`` packed instead of the
+        bench's, and their variable names (docs/INTERFACES.md).
+
+    Returns
+    -------
+    tuple
+        (path, Experiment).
     """
-    exp = experiment_of(scenario, rig, controller, friction, duration)
+    if target not in TARGETS:
+        raise BenchError(f"target master {target!r}: expected one of {', '.join(TARGETS)}")
+    exp = experiment_of(scenario, rig, controller, friction, duration, overrides)
+    if target == "jacobi":
+        exp = experiment_of(exp.scenario, exp.rig, exp.controller, exp.friction,
+                            (exp.n - 1) * exp.Ts,
+                            dict(exp.overrides, **{f"{exp.controller_fmu}.delay_comp": 1}))
     if abs(exp.Ts * 1e9 - round(exp.Ts * 1e9)) > 1e-6:
         raise BenchError(f"Ts = {exp.Ts!r} s is not a whole number of nanoseconds (libcosim)")
+    plug = {_role_models(exp)[r]: Path(p) for r, p in (fmus or {}).items()}
     models = [m for _, m, _ in components(exp)]
-    d = ensure_fmus(fmu_dir, names=tuple(models), log=lambda *_: None)
-    fmus = {m: fmu_path(m, d) for m in models}
-    ssd = system_description(exp, fmus)
+    own = tuple(m for m in models if m not in plug)
+    d = ensure_fmus(fmu_dir, names=own, log=lambda *_: None)
+    files = {m: plug[m] if m in plug else fmu_path(m, d) for m in models}
+    ssd = system_description(exp, files, plug_ins=fmus, maps=maps)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".part")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr("SystemStructure.ssd", ssd)
-        for m, path in fmus.items():
-            z.write(path, f"resources/{m}.fmu")
+        for path in files.values():
+            z.write(path, f"resources/{Path(path).stem}.fmu")
     tmp.replace(out)
     return out, exp
+
+
+def fmpy_parameter_set(ssp) -> object:
+    """The inline parameter sets of an SSP as one set that ``fmpy.simulate_ssp`` applies.
+
+    fmpy 0.3 reads the ``ParameterBinding`` elements of an SSD but does not
+    apply them; it applies only the ``parameter_set`` argument of
+    ``simulate_ssp``, whose names are ``Component.variable``.  This builds that
+    argument from the components' inline sets.
+
+    Parameters
+    ----------
+    ssp : path
+        An SSP file written by :func:`write_ssp`.
+    """
+    from fmpy.ssp.ssd import ParameterSet, find_components, read_ssd
+    ssd = read_ssd(str(ssp), validate=False)
+    flat = ParameterSet(name=PARAMETER_SET)
+    for comp in find_components(ssd.system):
+        for binding in comp.parameterBindings:
+            for pset in binding.parameterValues:
+                for prm in pset.parameters:
+                    prm.name = f"{comp.name}.{prm.name}"
+                    flat.parameters.append(prm)
+    return flat
 
 
 def experiment_of(scenario, rig=None, controller=None, friction=None, duration=None,
