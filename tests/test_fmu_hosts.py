@@ -143,6 +143,7 @@ def test_fmusim_cs_with_a_plain_debian_python_equals_fmpy(fmus, model, tmp_path)
         common = sorted(set(g) & set(r))
         assert len(common) >= n, (name, len(common))
         a, b = [g[k] for k in common], [r[k] for k in common]
+        print(f"{model}.{name}: max relative difference fmusim - fmpy {_max_rel(a, b):.3g}")
         assert _max_rel(a, b) <= 1e-9, (model, name, _max_rel(a, b))
 
 

@@ -11,6 +11,18 @@ __all__ = ["main"]
 DESCRIPTION = "Build the bench's FMUs (FMI 2.0 co-simulation, FMI 3.0 plants) into build/fmus/."
 
 
+def _warm_cache(quiet):
+    """Compile the core's kernels into the per-user numba cache and mark it warm, so
+    that FMUs run on this machine use numba from their first process on."""
+    try:
+        from hydroservo import jit
+        if jit.COMPILED and jit.warm() and not quiet:
+            print(f"numba cache warm: {jit.CACHE_DIR}")
+    except Exception as exc:  # never fail a build for the cache
+        if not quiet:
+            print(f"note: numba cache not warmed ({exc!r})")
+
+
 def main(argv=None) -> int:
     """The command line; returns the exit status (1: validation problems, 2: bad arguments)."""
     ap = argparse.ArgumentParser(prog="build_fmus.py", description=DESCRIPTION)
@@ -37,6 +49,8 @@ def main(argv=None) -> int:
             print(f"up to date: {', '.join(fresh)}")
     from .build import build_here
     results = build_here(models, args.out, args.quiet) if models else {}
+    if models:
+        _warm_cache(args.quiet)
     if args.json:
         print(json.dumps(results))
     bad = {m: p for m, p in results.items() if p}
