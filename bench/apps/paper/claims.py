@@ -514,14 +514,19 @@ def _f_stiff(res):
     f0 = math.sqrt(DEFAULTS["kp"] / nominal_rig()["mass"]) / (2 * math.pi)
     return [{"hz": st["hz"], "f0": f0, "kp": st["kp"], "kv": st["kv"], "n": len(st["seeds"]),
              "s0": _stxt(min(st["seeds"])), "s1": _stxt(max(st["seeds"])),
-             "sm": _stxt(float(np.median(st["seeds"])))}]
+             "sm": _stxt(float(np.median(st["seeds"]))),
+             "all_inside": max(st["seeds"]) == 0.0}]
 
 
+_STIFF = ("With the outer loop at {hz:g} Hz instead of the default {f0:.0f} Hz (kp = {kp:.3g} "
+          "N/m, kv = {kv:.3g} N s/m) ")
 STIFF = Sentence(
-    "stiff", "steps", _f_stiff, templates={
-        "default": "With the outer loop at {hz:g} Hz instead of the default {f0:.0f} Hz (kp = "
-                   "{kp:.3g} N/m, kv = {kv:.3g} N s/m) the same {n} realisations settle from {s0} "
-                   "to {s1} (median {sm}); the catalogue keeps the bench's default gains."})
+    "stiff", "steps", _f_stiff,
+    choose=lambda f: "inside" if f["all_inside"] else "default", templates={
+        "default": _STIFF + "the same {n} realisations settle from {s0} to {s1} (median {sm}); "
+                            "the catalogue keeps the bench's default gains.",
+        "inside": _STIFF + "all {n} realisations are inside the band when the move ends; the "
+                           "catalogue keeps the bench's default gains."})
 
 
 def _f_bandwidth(res):
@@ -645,11 +650,11 @@ FORCE = Sentence(
                    "{rel30:.1f}% at 30 Hz (rms error over the reference's rms), against "
                    "{reln2:.1f}% to {reln30:.1f}% on the nominal model; on the rig the force "
                    "overshoots (amplitude ratio {ar20:.2f} at 20 Hz, {ar30:.2f} at 30 Hz){att}. "
-                   "Sampling is not the cause: the held-input law tracks the nominal model at "
-                   "30 Hz with amplitude ratio {arn30:.3f} and {rmsn30:.3g} N rms, where the "
-                   "continuous law of eq. (10), its dF_d/dt held over each sample, overshoots "
-                   "to {arc30:.3f} ({rmsc30:.3g} N rms; on the rig {rigc30:.3g} N against "
-                   "{rig30:.3g} N)."})
+                   "The sampling adds nothing to it with the held-input law: on the nominal model "
+                   "it tracks 30 Hz with amplitude ratio {arn30:.3f} ({rmsn30:.3g} N rms), where "
+                   "the continuous law of eq. (10), its dF_d/dt held over each sample, "
+                   "overshoots to {arc30:.3f} ({rmsc30:.3g} N rms) and gives {rigc30:.3g} N "
+                   "against {rig30:.3g} N rms on the rig."})
 
 
 def _f_waves(res):
@@ -692,9 +697,12 @@ def _f_travel(res):
 
 
 TRAVEL = Sentence(
-    "travel", "force", _f_travel, templates={
+    "travel", "force", _f_travel, choose=lambda f: "still" if f["travel"] == 0.0 else "default",
+    templates={
         "default": "In the force tests the piston moves at most {travel:.2g} mm on the emulated "
-                   "rig: 350 N is below the breakaway force, as in the paper."})
+                   "rig: 350 N is below the breakaway force, as in the paper.",
+        "still": "In the force tests the piston does not move on the emulated rig: 350 N is "
+                 "below the breakaway force, as in the paper."})
 
 
 def _f_ident(res):
