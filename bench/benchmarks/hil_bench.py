@@ -56,7 +56,7 @@ def measure(duration=60.0, scenario="position_sine_2hz", rt_priority=0, out=None
     load_before = _load()
     plant = subprocess.Popen([sys.executable, "-m", "bench", "hil", "plant", "--bind",
                               "127.0.0.1:0", "--report", str(report), "--idle", "120",
-                              "--timeout", "5", *common,
+                              "--heartbeat", "5", *common,
                               *(["--cpu", "0"] if pin else [])], cwd=ROOT, env=_env(),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines, addr, ready = [], [], threading.Event()
