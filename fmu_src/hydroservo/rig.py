@@ -7,7 +7,10 @@ required; an unknown key or a missing section is an error naming the file and
 the key.  All values are SI.
 """
 import math
-import tomllib
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10 (an FMU in an older host Python)
+    from . import _toml as tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
