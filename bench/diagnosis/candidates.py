@@ -217,7 +217,7 @@ EFFECT_CANDIDATES = (
         # polytropic exponent, widened beyond [1, 1.4] as a shape parameter
         _eff("entrained_air", "kappa", 1.2, log=True)),
         grid=((0.002, 1.2), (0.006, 1.2), (0.015, 1.2), (0.035, 1.2), (0.01, 0.7), (0.01, 2.5)),
-        iterations=4),
+        iterations=6, reset=("beta",)),
     Candidate("supply_droop", "supply pressure falling with flow", (
         _eff("supply_droop", "droop", 0.02),),
         grid=((0.02,), (0.06,), (0.15,))),
