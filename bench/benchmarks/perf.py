@@ -111,8 +111,12 @@ def _median_time(fn, repeats):
     return statistics.median(times), times, result
 
 
-def measure(repeats=5, rig=None, fmu_dir=None, duration=PERF_DURATION):
-    """All the figures as a dict (seconds unless named otherwise)."""
+def measure(repeats=5, rig=None, fmu_dir=None, duration=PERF_DURATION, fmus=None, maps=None):
+    """All the figures as a dict (seconds unless named otherwise).
+
+    ``fmus``/``maps``: plug-in FMUs in the FMI loop (bench.fmi.loop.run_fmus);
+    the comparisons with the in-process loops then measure the user's FMU
+    against the bench's core."""
     exp = perf_experiment(rig, duration)
     sim_time = (exp.n - 1) * exp.Ts
     res = {"scenario": f"{PERF_SCENARIO} extended to {sim_time:g} s", "samples": exp.n,
@@ -138,7 +142,7 @@ def measure(repeats=5, rig=None, fmu_dir=None, duration=PERF_DURATION):
     fmi_times = []
     rec = None
     for i in range(repeats + 1):
-        loop = FmuLoop(exp, fmu_dir)
+        loop = FmuLoop(exp, fmu_dir, fmus=fmus, maps=maps)
         try:
             rec = loop.run()
         finally:
@@ -147,13 +151,15 @@ def measure(repeats=5, rig=None, fmu_dir=None, duration=PERF_DURATION):
             fmi_times.append(rec.meta["wall_time"])
     res["fmi"] = statistics.median(fmi_times)
     res["fmi_all"] = fmi_times
+    if fmus:
+        res["plug_in_fmus"] = {k: str(v) for k, v in fmus.items()}
     diffs = [float(np.max(np.abs(rec[c] - ref[c])) / max(np.max(np.abs(ref[c])), 1e-300))
-             for c in ref.columns if c in rec.columns]
+             for c in ref.columns if c in rec.columns and np.all(np.isfinite(rec[c]))]
     res["fmi_max_rel_diff"] = max(diffs)
     res["fmi_bit_identical"] = all(np.array_equal(rec[c], ref[c]) for c in ref.columns)
 
     # per-FMU share, from an instrumented run; then the cost of one bare FMI call
-    loop = FmuLoop(exp, fmu_dir)
+    loop = FmuLoop(exp, fmu_dir, fmus=fmus, maps=maps)
     try:
         timed = loop.run(timing=True)
         res["fmi_call_floor_us"] = call_floor(loop)

@@ -20,6 +20,8 @@ def add_arguments(p):
     p.add_argument("--rel-tol", type=float, default=None,
                    help="relative tube tolerance in time and value (default 0.002, csv-compare); "
                         "the absolute floors stay")
+    from bench.experiment.options import add_plugin_arguments
+    add_plugin_arguments(p)
 
 
 def run(args):
@@ -32,15 +34,21 @@ def run(args):
 
     directory = Path(args.dir) if args.dir else refmod.REFERENCE_DIR
     names = check.select(directory, args.only, args.fast)
+    from bench.experiment.options import plugin_fmus
+    fmus, maps = plugin_fmus(args)
     if args.in_process:
+        if fmus:
+            raise BenchError("--in-process runs the core; it cannot run --controller-fmu/--plant-fmu")
         runner = check.in_process_runner
         label = "in-process RK4 (hydroservo.closed_loop.simulate)"
     else:
         fmu_dir = args.fmu_dir
 
         def runner(case):
-            return check.fmu_runner(case, fmu_dir)
+            return check.fmu_runner(case, fmu_dir, fmus=fmus, maps=maps)
         label = f"FMUs via fmpy (bench.fmi.loop, {fmu_dir or 'build/fmus'})"
+        if fmus:
+            label += "; plug-in " + ", ".join(f"{r} {p}" for r, p in fmus.items())
     print(f"checking {len(names)} reference(s) against {label}", flush=True)
     rel_tol = tube.REL_TOL if args.rel_tol is None else args.rel_tol
     if not rel_tol >= 0:

@@ -10,6 +10,8 @@ def add_arguments(p):
     p.add_argument("--rig", default=None, help="rig TOML (default: the shipped nominal rig)")
     p.add_argument("--fmu-dir", default=None, help="directory of the FMUs (default: build/fmus)")
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    from bench.experiment.options import add_plugin_arguments
+    add_plugin_arguments(p)
 
 
 def run(args):
@@ -22,9 +24,12 @@ def run(args):
 
     if args.repeats < 1:
         raise BenchError(f"--repeats {args.repeats} must be >= 1")
+    from bench.experiment.options import plugin_fmus
+    fmus, maps = plugin_fmus(args)
     rig = load_rig(args.rig)
     fmu_dir = master.ensure_fmus(args.fmu_dir)
-    res = measure(repeats=args.repeats, rig=rig, fmu_dir=fmu_dir, duration=args.duration)
+    res = measure(repeats=args.repeats, rig=rig, fmu_dir=fmu_dir, duration=args.duration,
+                  fmus=fmus, maps=maps)
     for line in report(res):
         print(line)
     if args.json:
