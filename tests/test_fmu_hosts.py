@@ -418,3 +418,30 @@ def test_fmusim_me_cvode_replays_the_reference_inside_its_tube(fmus, name, tmp_p
     for var in ("x", "v", "p1", "p2", "F"):
         r = tube.compare(var, ref.time, ref.data[var], got["time"], got[var])
         assert r.passed, (var, r.max_excursion, r.half_width)
+
+
+# --- every supported CPython ----------------------------------------------------------------------
+def _libpython_of(minor):
+    """A shared libpython3.<minor> on this machine (pyenv or the system), or None."""
+    cands = sorted(Path.home().glob(f".pyenv/versions/3.{minor}.*/lib/libpython3.{minor}.so.1.0"))
+    cands += [Path(d) / f"libpython3.{minor}.so.1.0" for d in
+              ("/usr/lib/x86_64-linux-gnu", "/usr/lib64", "/usr/lib", "/usr/local/lib")]
+    return next((c for c in cands if c.is_file()), None)
+
+
+@pytest.mark.parametrize("minor", [10, 11, 12, 13])
+def test_fmusim_with_each_cpython_3_10_to_3_13(fmus, minor, tmp_path):
+    """The FMI 2 and FMI 3 plants in fmusim with libpython 3.10 ... 3.13 (HYDROSERVO_LIBPYTHON):
+    the same numbers as with fmpy (3.10 has no tomllib: the core's own reader is used)."""
+    lib = _libpython_of(minor)
+    if lib is None:
+        pytest.skip(f"no shared libpython3.{minor} installed here")
+    inp = _write_input(tmp_path / "in.csv", "HydraulicPlant", 200)
+    ref = _fmpy_run(fmus["HydraulicPlant"], inp, 200 * H, tmp_path / "ref.json")
+    env = dict(CLEAN, HYDROSERVO_LIBPYTHON=str(lib), HYDROSERVO_JIT="off")
+    for model in ("HydraulicPlant", "HydraulicPlant3"):
+        proc = _fmusim(fmus[model], tmp_path / f"{model}.csv", 200 * H, inp, env=env)
+        assert proc.returncode == 0, (lib, proc.stdout + proc.stderr)
+        got = _read_csv(tmp_path / f"{model}.csv")
+        for name in ("x", "p1", "p2"):
+            assert _max_rel(got[name][:201], ref[name][:201]) <= 1e-9, (lib, model, name)
