@@ -83,9 +83,6 @@ def catalogue() -> list:
         # the force law needs a friction estimate only for its observer's stick detection
         items.append(Item(f"force_{fmt_freq(f)}", f"force_sine_{fmt_freq(f)}", "force", "coulomb",
                           {2.0: "Fig. 7", 6.0: "Fig. 8", 20.0: "Fig. 9", 30.0: "Fig. 10"}[f]))
-    # the continuous law of eq. (10) at 30 Hz: how much of the force error is sampling
-    items.append(Item("force_30hz_continuous", "force_sine_30hz", "force", "coulomb", "Fig. 10",
-                      (("sampling", ctl.CONTINUOUS),)))
     for fr, fig in (("none", "Fig. 11"), ("coulomb", "Fig. 12")):
         items.append(Item(f"sine_2hz_{fr}", "position_sine_2hz", "nonlinear", fr, fig))
     for f, fig in zip(POSITION_FREQS, ("Fig. 13", "Fig. 16", "Fig. 17", "Fig. 18", "Fig. 19")):
@@ -98,6 +95,10 @@ def catalogue() -> list:
         items.append(Item(f"step_{rise}_proposed", f"step_rise_{rise}", "nonlinear", "table", fn))
     items.append(Item("path_p", "path", "p", "none", "Figs. 24-25"))
     items.append(Item("path_proposed", "path", "nonlinear", "table", "Figs. 24, 26"))
+    # the continuous law of eq. (10) at 30 Hz: how much of the force error is sampling
+    # (last, so that the runs above draw the same sensor noise as without it)
+    items.append(Item("force_30hz_continuous", "force_sine_30hz", "force", "coulomb", "Fig. 10",
+                      (("sampling", ctl.CONTINUOUS),)))
     return items
 
 
