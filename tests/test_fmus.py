@@ -842,3 +842,41 @@ def test_fmpy_simulate_fmu(fmus, model):
     assert len(res) == 101
     for name in res.dtype.names:
         assert np.all(np.isfinite(res[name])), name
+
+
+@pytest.mark.slow
+def test_a_parameter_added_to_a_core_table_appears_in_the_fmus(tmp_path):
+    """Issue 13: the FMU scripts take their parameters from the core's tables.  A copy of
+    fmu_src with one more controller setting (hydroservo.controller.CONTROLLER_SETTINGS)
+    and one more plant effect slot (hydroservo.parameters.PLANT_PARAMETERS) builds FMUs
+    that declare both, with the tables' units, descriptions and defaults."""
+    src = tmp_path / "fmu_src"
+    shutil.copytree(ROOT / "fmu_src", src, ignore=shutil.ignore_patterns("__pycache__"))
+    c = src / "hydroservo" / "controller.py"
+    text = c.read_text()
+    text = text.replace("CONTROLLER_SETTINGS = (\n", "CONTROLLER_SETTINGS = (\n    Setting(\"test_gain\", "
+                        "\"1/s\", 2.5, \"a setting added for the test\", 0.0, 10.0, False),\n", 1)
+    c.write_text(text)
+    p = src / "hydroservo" / "parameters.py"
+    text = p.read_text()
+    n = int(text.split("\nN_PLANT = ")[1].split("\n")[0])
+    text = text.replace(f"\nN_PLANT = {n}\n", f"\nN_PLANT = {n + 1}\n")
+    text = text.replace("\n)\nassert len(PLANT_PARAMETERS) == N_PLANT",
+                        "\n    Parameter(\"test_effect\", \"N\", \"an effect slot added for the test\", 0.0, 1.0),"
+                        "\n)\nassert len(PLANT_PARAMETERS) == N_PLANT")
+    text = text.replace("EFFECTS_OFF = {\n", "EFFECTS_OFF = {\n    \"test_effect\": 0.25,\n", 1)
+    p.write_text(text)
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=str(src), HYDROSERVO_JIT="off")
+    proc = subprocess.run([sys.executable, "-m", "fmubuild", "--out", str(out), "-q",
+                           "NonlinearController", "LinearController", "HydraulicRig"],
+                          capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for model, name, unit, start in (("NonlinearController", "test_gain", "1/s", 2.5),
+                                     ("LinearController", "test_gain", "1/s", 2.5),
+                                     ("HydraulicRig", "test_effect", "N", 0.25)):
+        md = read_model_description(str(out / f"{model}.fmu"))
+        v = {x.name: x for x in md.modelVariables}
+        assert name in v, (model, sorted(v))
+        assert (v[name].causality, v[name].unit, float(v[name].start)) == ("parameter", unit, start)
+        assert "added for the test" in v[name].description
