@@ -9,12 +9,30 @@ import math
 
 import numpy as np
 import pytest
-
 from hydroservo import closed_loop, controller, trajectory
-from hydroservo.controller import (CONTINUOUS, FORCE, G_COULOMB, G_NONE, G_TABLE, P_LAW, PD_LAW, POSITION,
-                                   S_AHAT, S_FD, S_FD_DOT, S_STARTED, S_U, S_VHAT, S_XHAT, S_Z,
-                                   control, controller_vector, force_law, friction_estimate,
-                                   new_state)
+from hydroservo.controller import (
+    CONTINUOUS,
+    FORCE,
+    G_COULOMB,
+    G_NONE,
+    G_TABLE,
+    P_LAW,
+    PD_LAW,
+    POSITION,
+    S_AHAT,
+    S_FD,
+    S_FD_DOT,
+    S_STARTED,
+    S_U,
+    S_VHAT,
+    S_XHAT,
+    S_Z,
+    control,
+    controller_vector,
+    force_law,
+    friction_estimate,
+    new_state,
+)
 from hydroservo.plant import Plant, equilibrium_pressures
 
 A1 = math.pi * 0.0508 ** 2 / 4
@@ -231,6 +249,7 @@ def test_sampled_position_law_by_hand(rig):
     x, p1, p2 = 0.600001, 2.4e6, 2.9e6
     ref = np.array([0.6, 0.0, 0.3, -2.0, 0.0, 0.0, 0.0])
     u = control(x, p1, p2, ref, Pc, cs)
+    assert abs(u) < 1.0                          # not saturated
     v, a = cs[S_VHAT], cs[S_AHAT]
     assert abs(v) < 0.002                       # inside the Coulomb estimate's linear zone
     g = 400.0 * v / 0.002
@@ -272,8 +291,9 @@ def test_sampled_force_law_secant_is_exact_for_a_cubic(rig):
 
 
 def _run(rig, name, **settings):
-    from bench.experiment.scenarios import get_scenario
     from hydroservo.plant import substeps
+
+    from bench.experiment.scenarios import get_scenario
     sc = get_scenario(name)
     P = rig.plant_vector()
     Pc = sc.controller_vector(rig, **settings)

@@ -11,11 +11,9 @@ event-locating RK4 is checked.
 """
 import numpy as np
 import pytest
-
 from hydroservo import closed_loop, controller, trajectory
 from hydroservo import parameters as prm
-from hydroservo.plant import (H_NOMINAL, Plant, advance, equilibrium_pressures, substeps,
-                              work_arrays)
+from hydroservo.plant import H_NOMINAL, Plant, advance, equilibrium_pressures, substeps, work_arrays
 from hydroservo.rig import nominal_rig
 
 DX_MAX = 0.1e-6      # m

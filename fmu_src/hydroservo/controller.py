@@ -67,7 +67,6 @@ import math
 import warnings
 from collections import namedtuple
 
-
 from .errors import ParameterError
 from .jit import kernel, np
 

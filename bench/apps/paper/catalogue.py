@@ -30,7 +30,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from hydroservo import controller as ctl
 from hydroservo import parameters as prm
 from hydroservo.friction import slip_force

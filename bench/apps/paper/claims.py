@@ -17,11 +17,10 @@ lives in the templates, the decisions in the short ``choose`` functions.
 """
 import math
 from collections import namedtuple
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
-
 from hydroservo.rig import nominal_rig
 
 from bench.emulator import Sensors

@@ -5,14 +5,14 @@ Units as in the rest of the report: positions and position errors in mm,
 forces in N, pressures in kPa, time in s.
 """
 import numpy as np
-
 from hydroservo.friction import slip_force
 from hydroservo.rig import nominal_rig
 
 from bench.metrics import COL
 
 from .catalogue import COLUMN_TITLES, FORCE_FREQS, POSITION_FREQS, fmt_freq
-from .claims import PAPER, S as SETTLING_Q, fmt_value
+from .claims import PAPER, fmt_value
+from .claims import S as SETTLING_Q
 from .measures import WAVE_DETECT
 
 __all__ = ["DPI", "DPI_QUICK", "write_figures", "true_plant"]

@@ -11,7 +11,6 @@ claim quantities read from a :class:`~bench.apps.paper.catalogue.PaperResult`
 import math
 
 import numpy as np
-
 from hydroservo.rig import nominal_rig
 
 from bench import metrics

@@ -99,7 +99,8 @@ def results_dict(res):
     for col, kp in pc.get("paper_kP", {}).items():
         gains[f"P_paper_procedure_kP_{col}"] = {
             "value": kp, "unit": "1/m",
-            "note": "largest scanned kP below the first oscillation at any position that also settles both steps (section VIII.B)"}
+            "note": ("largest scanned kP below the first oscillation at any position that also "
+                     "settles both steps (section VIII.B)")}
     return {
         "generated_by": "python -m bench paper",
         "quick": bool(res.quick),

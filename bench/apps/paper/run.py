@@ -35,16 +35,46 @@ from bench.emulator import EFFECTS, RigEmulator, Sensors
 from bench.experiment.scenarios import LINEAR_DEFAULTS, load_scenarios
 
 from . import claims as _claims
-from .catalogue import (COLUMN_TITLES, FORCE_FREQS, FRICTION_LEVELS, POSITION_FREQS, RIG_EFFECTS,
-                        SIM_TABLE_V, TABLE_SLOPE_LIMIT, Identification, Item, PaperResult, Run,
-                        catalogue, curve_table, fmt_freq, identify_rig, quick_durations,
-                        rig_effects, sim_catalogue, table_slope_number)
+from .catalogue import (
+    COLUMN_TITLES,
+    FORCE_FREQS,
+    FRICTION_LEVELS,
+    POSITION_FREQS,
+    RIG_EFFECTS,
+    SIM_TABLE_V,
+    TABLE_SLOPE_LIMIT,
+    Identification,
+    Item,
+    PaperResult,
+    Run,
+    catalogue,
+    curve_table,
+    fmt_freq,
+    identify_rig,
+    quick_durations,
+    rig_effects,
+    sim_catalogue,
+    table_slope_number,
+)
 from .claims import PAPER
-from .measures import (FORCE_SETTLE, SETTLE_BAND, SINE_SETTLE, WAVE_BAND, WAVE_DETECT, band_rms,
-                       oscillates, path_ratio, pressure_spectrum, run_metrics, settling,
-                       spectrum_peak, vector_error, wave, waves)
-from .studies import (FMU_CHECK_NAMES, TUNE_GAINS, TUNE_POSITIONS, attribution, check_fmus,
-                      p_context, paper_gain, tune_p)
+from .measures import (
+    FORCE_SETTLE,
+    SETTLE_BAND,
+    SINE_SETTLE,
+    WAVE_BAND,
+    WAVE_DETECT,
+    band_rms,
+    oscillates,
+    path_ratio,
+    pressure_spectrum,
+    run_metrics,
+    settling,
+    spectrum_peak,
+    vector_error,
+    wave,
+    waves,
+)
+from .studies import FMU_CHECK_NAMES, TUNE_GAINS, TUNE_POSITIONS, attribution, check_fmus, p_context, paper_gain, tune_p
 
 __all__ = ["DEFAULT_OUT", "run_paper", "summary_lines",
            # re-exported from the package's modules (the names of the former single module)
@@ -129,7 +159,8 @@ def run_paper(out=DEFAULT_OUT, quick=False, seed=1, effects=None, figures=True,
             sc = replace(sc, duration=dur)
         m = run_metrics(rec, sc, rig["rate"])
         runs[col][it.key] = Run(it, col, rec, m, dt)
-        say(f"[{i:2d}/{n}] {col:<7} {it.key:<22} {it.figures:<12} {_summary(m, it.controller == 'force')}  ({dt:.2f} s)",
+        summary = _summary(m, it.controller == "force")
+        say(f"[{i:2d}/{n}] {col:<7} {it.key:<22} {it.figures:<12} {summary}  ({dt:.2f} s)",
             flush=True)
     res = PaperResult(runs, idn, effects, quick=quick, rate=float(rig["rate"]))
     res.linear_gains = {"p": LINEAR_DEFAULTS["p"]["kP"], "pd": LINEAR_DEFAULTS["pd"]["kV"]}
