@@ -638,3 +638,13 @@ def test_input_channel_resyncs_after_a_jump():
         ch.accept(s, (float(s),), 0, s)
     assert ch.value == (19.0,) and ch.counts["resyncs"] == 1
     assert ch.counts["reordered"] == 2 and all(math.isfinite(v) for v in ch.value)
+
+
+@pytest.mark.parametrize("name", ["bench.hil.dcp", "bench.hil.dcp.constants", "bench.hil.dcp.pdu",
+                                  "bench.hil.dcp.description", "bench.hil.dcp.states",
+                                  "bench.hil.dcp.link"])
+def test_dcp_package_documents_its_api(name):
+    """Issue 13: the DCP room has the API standard of the library rooms
+    (tests/test_api.py's checker)."""
+    from test_api import test_module_declares_all_and_documents_its_api as check
+    check(name)

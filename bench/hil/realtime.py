@@ -23,6 +23,10 @@ import time
 
 import numpy as np
 
+__all__ = ["SPIN_NS", "Pacer", "Timing", "format_summary", "lateness_histogram",
+           "lateness_histogram_from_summaries", "quiet_gc", "set_realtime_priority",
+           "realtime_priority"]
+
 #: Default busy-wait before each deadline, ns.
 SPIN_NS = 300_000
 
@@ -220,7 +224,7 @@ def lateness_histogram(path, timings, title="HIL start lateness"):
 
     fig, ax = plt.subplots(figsize=(7, 4))
     top = 1.0
-    for label, tm in timings.items():
+    for tm in timings.values():
         us = tm.lateness / 1000.0
         if len(us) == 0:
             continue

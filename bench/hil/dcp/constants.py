@@ -141,8 +141,14 @@ class Scope(IntEnum):
     Run_NonRealTime = 0x02
 
 
-def error_name(code):
-    """The name of an error code (hex for a code outside the table)."""
+def error_name(code: int) -> str:
+    """The name of an error code (hex for a code outside the table).
+
+    Parameters
+    ----------
+    code : int
+        A DCP error code (RSP_nack, RSP_error_ack).
+    """
     try:
         return Error(code).name
     except ValueError:

@@ -75,7 +75,13 @@ class SlaveDescription:
 
 
 def fmu_uuid(guid: str) -> _uuid.UUID:
-    """The DCP slave uuid of an FMU: its GUID if it is one, else a uuid5 of it."""
+    """The DCP slave uuid of an FMU: its GUID if it is one, else a uuid5 of it.
+
+    Parameters
+    ----------
+    guid : str
+        The FMU's guid (FMI 2) or instantiation token.
+    """
     try:
         return _uuid.UUID(str(guid).strip("{}"))
     except ValueError:
@@ -125,7 +131,13 @@ def _start_text(v):
 
 
 def slave_description_xml(desc: SlaveDescription) -> str:
-    """The DCP slave description XML (dcpSlaveDescription, DCP 1.0) of ``desc``."""
+    """The DCP slave description XML (dcpSlaveDescription, DCP 1.0) of ``desc``.
+
+    Parameters
+    ----------
+    desc : SlaveDescription
+        The slave to describe.
+    """
     root = ET.Element("dcpSlaveDescription", dcpMajorVersion="1", dcpMinorVersion="0",
                       dcpSlaveName=desc.name, uuid=str(desc.uuid),
                       variableNamingConvention="flat",
@@ -176,7 +188,13 @@ def slave_description_xml(desc: SlaveDescription) -> str:
 
 
 def parse_slave_description(text: str) -> SlaveDescription:
-    """A :class:`SlaveDescription` from slave description XML (ValueError if it is none)."""
+    """A :class:`SlaveDescription` from slave description XML (ValueError if it is none).
+
+    Parameters
+    ----------
+    text : str
+        The XML.
+    """
     try:
         root = ET.fromstring(text)
     except ET.ParseError as exc:

@@ -7,8 +7,16 @@ from bench.hil.dcp.constants import PduType
 
 __all__ = ["parse_hostport", "FaultInjector", "Link"]
 
-def parse_hostport(text, default_host="127.0.0.1"):
-    """(host, port) from HOST:PORT, :PORT or PORT."""
+def parse_hostport(text: str, default_host: str = "127.0.0.1") -> tuple:
+    """(host, port) from HOST:PORT, :PORT or PORT.
+
+    Parameters
+    ----------
+    text : str
+        The address.
+    default_host : str
+        The host when ``text`` has none.
+    """
     text = str(text).strip()
     host, sep, port = text.rpartition(":")
     if not sep:
@@ -33,6 +41,13 @@ class FaultInjector:
     of a wrong length, or an empty datagram -- all invalid by construction.
     Counts what it did, and the sequence ids it dropped, so a receiver's
     counters can be checked against it.
+
+    Parameters
+    ----------
+    drop, duplicate, reorder, garbage : float
+        Probabilities per datagram (drop + duplicate + reorder <= 1).
+    seed : int
+        Seed of the decisions.
     """
 
     def __init__(self, drop=0.0, duplicate=0.0, reorder=0.0, garbage=0.0, seed=0):
@@ -100,6 +115,7 @@ class FaultInjector:
         return out
 
     def flush(self):
+        """The datagram held back for reordering, if any (at the end of a run)."""
         if self._held is None:
             return []
         data, seq = self._held
@@ -144,7 +160,19 @@ class FaultInjector:
 
 
 class Link:
-    """One UDP socket: control PDUs and data PDUs to/from one peer."""
+    """One UDP socket: control PDUs and data PDUs to/from one peer.
+
+    Parameters
+    ----------
+    bind : tuple
+        (host, port) to bind.
+    peer : tuple or None
+        Default destination.
+    faults : FaultInjector or None
+        Faults on the DAT PDUs sent.
+    rcvbuf : int
+        Receive buffer size, bytes.
+    """
 
     def __init__(self, bind=("127.0.0.1", 0), peer=None, faults=None, rcvbuf=1 << 20):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -179,6 +207,7 @@ class Link:
         return True
 
     def flush(self, addr=None):
+        """Send what the fault injector still holds."""
         if self.faults is not None:
             for d in self.faults.flush():
                 self.send(d, addr)
@@ -198,4 +227,5 @@ class Link:
             return None
 
     def close(self):
+        """Close the socket."""
         self.sock.close()

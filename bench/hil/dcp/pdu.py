@@ -57,7 +57,15 @@ class MalformedPdu(ValueError):
     a slave answers it with RSP_nack INVALID_LENGTH), else None.
     """
 
-    def __init__(self, message, header=None):
+    def __init__(self, message: str, header: tuple | None = None):
+        """
+        Parameters
+        ----------
+        message : str
+            What is wrong with the datagram.
+        header : tuple or None
+            (type, seq, receiver) of a control PDU of a known type, else None.
+        """
         super().__init__(message)
         self.header = header
 
@@ -80,8 +88,15 @@ class Pdu:
         return f"{self.type.name}({inner})"
 
 
-def encode(ptype, **fields):
-    """Bytes of a PDU of a fixed layout (or CFG_parameter with ``value`` bytes)."""
+def encode(ptype: int, **fields) -> bytes:
+    """Bytes of a PDU of a fixed layout (or CFG_parameter with ``value`` bytes).
+
+    Parameters
+    ----------
+    ptype : PduType
+        The PDU type; ``fields`` are the names of :data:`LAYOUTS` (``payload``
+        bytes for DAT_input_output, ``value`` bytes for CFG_parameter).
+    """
     ptype = PduType(ptype)
     if ptype == PduType.CFG_parameter:
         head = _PARAM_HEAD.pack(fields["seq"], fields["receiver"], fields["parameter_vr"],
@@ -96,8 +111,14 @@ def encode(ptype, **fields):
     return bytes([ptype]) + st.pack(*(fields[n] for n in names))
 
 
-def decode(data):
-    """The :class:`Pdu` of a datagram; :class:`MalformedPdu` if it is none."""
+def decode(data: bytes) -> Pdu:
+    """The :class:`Pdu` of a datagram; :class:`MalformedPdu` if it is none.
+
+    Parameters
+    ----------
+    data : bytes
+        One UDP datagram (no length prefix).
+    """
     if not data:
         raise MalformedPdu("empty datagram")
     try:
@@ -131,28 +152,67 @@ def decode(data):
     return Pdu(ptype, dict(zip(names, st.unpack_from(data, 1))))
 
 
-def encode_value(dtype, value):
-    """Payload bytes of one value of a DCP numeric type."""
+def encode_value(dtype: int, value) -> bytes:
+    """Payload bytes of one value of a DCP numeric type.
+
+    Parameters
+    ----------
+    dtype : DataType
+        A numeric DCP type.
+    value : int or float
+        The value.
+    """
     return struct.pack("<" + TYPE_CODES[DataType(dtype)], value)
 
 
-def decode_value(dtype, raw):
+def decode_value(dtype: int, raw: bytes) -> int | float:
+    """The value of ``raw`` bytes of a DCP numeric type (MalformedPdu if the size is wrong).
+
+    Parameters
+    ----------
+    dtype : DataType
+        A numeric DCP type.
+    raw : bytes
+        Its little-endian bytes.
+    """
     code = "<" + TYPE_CODES[DataType(dtype)]
     if len(raw) != struct.calcsize(code):
         raise MalformedPdu(f"value of {len(raw)} bytes for {DataType(dtype).name}")
     return struct.unpack(code, raw)[0]
 
 
-def ip_to_u32(host):
+def ip_to_u32(host: str) -> int:
+    """The u32 of an IPv4 address (as the network information fields carry it).
+
+    Parameters
+    ----------
+    host : str
+        A host name or dotted address.
+    """
     return int(ipaddress.IPv4Address(socket.gethostbyname(host)))
 
 
-def u32_to_ip(value):
+def u32_to_ip(value: int) -> str:
+    """The dotted address of a u32 of the network information.
+
+    Parameters
+    ----------
+    value : int
+        The u32.
+    """
     return str(ipaddress.IPv4Address(value))
 
 
 class DataCodec:
-    """Fast DAT_input_output encode/decode for one data id with fixed types."""
+    """Fast DAT_input_output encode/decode for one data id with fixed types.
+
+    Parameters
+    ----------
+    data_id : int
+        The data id.
+    dtypes : sequence of DataType
+        The numeric types of the payload, in position order.
+    """
 
     def __init__(self, data_id, dtypes):
         self.data_id = int(data_id)
@@ -162,6 +222,7 @@ class DataCodec:
         self._head = struct.Struct("<BHH")
 
     def pack(self, seq, values):
+        """The datagram of ``values`` with sequence id ``seq`` (mod 2**16)."""
         return self.struct.pack(PduType.DAT_input_output, seq & 0xFFFF, self.data_id, *values)
 
     def unpack(self, data):

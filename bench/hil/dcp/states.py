@@ -114,12 +114,28 @@ _UNSUPPORTED = {PduType.STC_do_step, PduType.CFG_tunable_parameter,
 
 
 def cast_allowed(target: DataType, source: int) -> bool:
-    """Whether a value of DCP type ``source`` may be written to a ``target`` variable."""
+    """Whether a value of DCP type ``source`` may be written to a ``target`` variable.
+
+    Parameters
+    ----------
+    target : DataType
+        The variable's type.
+    source : int
+        The source data type of CFG_input / CFG_parameter.
+    """
     return source in CAST_ALLOWED.get(target, ())
 
 
 def check_transition(state: State, pdu) -> tuple:
-    """(next state or None, error) for a control PDU in ``state`` (state and state_id only)."""
+    """(next state or None, error) for a control PDU in ``state`` (state and state_id only).
+
+    Parameters
+    ----------
+    state : State
+        The slave's state.
+    pdu : Pdu
+        The control PDU.
+    """
     if pdu.type in _UNSUPPORTED or pdu.fields.get("unsupported"):
         return None, Error.NOT_SUPPORTED_PDU
     if pdu.type not in TRANSITIONS:
@@ -160,16 +176,24 @@ class Configuration:
     parameters: dict = field(default_factory=dict)  # vr -> (source type, raw bytes)
 
     def running_ids(self, table):
+        """The data ids of ``table`` whose scope includes Run."""
         return [d for d in sorted(table) if self.scopes.get(d) in
                 (Scope.Run_NonRealTime, Scope.Initialization_Run_NonRealTime)]
 
     def initialization_ids(self, table):
+        """The data ids of ``table`` whose scope includes Initialization."""
         return [d for d in sorted(table) if self.scopes.get(d) in
                 (Scope.Initialization, Scope.Initialization_Run_NonRealTime)]
 
 
 class SlaveProtocol:
-    """The protocol side of one DCP slave (see the module docstring)."""
+    """The protocol side of one DCP slave (see the module docstring).
+
+    Parameters
+    ----------
+    desc : SlaveDescription
+        What the slave declares (uuid, variables, time resolution, ports).
+    """
 
     def __init__(self, desc):
         self.desc = desc
@@ -189,6 +213,7 @@ class SlaveProtocol:
         self.numerator, self.denominator = self.desc.numerator, self.desc.denominator
 
     def registered(self, pdu):
+        """An accepted STC_register: the DCP id and the start of the control numbering."""
         self.dcp_id = pdu.receiver
         self.seq_at_register = self.seq_in = pdu.seq
         self.error_code = Error.NONE
