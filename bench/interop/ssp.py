@@ -1,9 +1,10 @@
-"""SSP 1.0 systems of a scenario, and running them in other FMI tools.
+"""SSP 1.0 systems of a scenario, for other FMI tools (libcosim, Ecos, fmpy).
 
 :func:`write_ssp` packs a scenario's three FMUs (Trajectory, the controller,
-HydraulicPlant) into an SSP file: a zip with ``SystemStructure.ssd`` and
-``resources/<Model>.fmu``.  The system is written in the subset that fmpy,
-libcosim and Ecos all accept (shared/notes/fmi.md):
+HydraulicPlant; or a user's plug-in FMU in place of one) into an SSP file: a
+zip with ``SystemStructure.ssd`` and ``resources/<Model>.fmu``.  The system is
+written in the subset that fmpy, libcosim and Ecos all accept
+(shared/notes/fmi.md):
 
 - one flat ``System`` of ``Component`` elements with
   ``source="resources/<Model>.fmu"``, each listing its connected inputs and
@@ -14,55 +15,31 @@ libcosim and Ecos all accept (shared/notes/fmi.md):
 - the parameter values inline and named (``ParameterBinding`` /
   ``ParameterValues`` / ``ssv:ParameterSet name="bench"``, one name for all
   components: Ecos applies a named set across the system), *exactly* the values
-  :mod:`bench.fmi.master` sets for the scenario: they come from
-  :func:`bench.fmi.master.plant_parameters`, :func:`~bench.fmi.master.controller_parameters`
-  and :func:`~bench.fmi.master.trajectory_parameters` of the same
-  :class:`~bench.fmi.master.Experiment` (written with ``repr``, so they
-  round-trip bit for bit; Integer parameters as ``ssv:Integer``);
+  the bench's own loop sets for the scenario (:mod:`bench.experiment.slots` of
+  the same :class:`~bench.experiment.experiment.Experiment`, written with
+  ``repr``, so they round-trip bit for bit; Integer parameters as
+  ``ssv:Integer``);
 - a ``DefaultExperiment`` with start and stop time and the OSP annotation
   ``<osp:FixedStepAlgorithm baseStepSize="0.002"/>`` (libcosim's and Ecos's
   fixed step; the step is the rig's Ts).
 
-Master schemes.  The bench's own master (:mod:`bench.fmi.master`, docs/INTERFACES.md)
-is Gauss-Seidel: trajectory -> controller -> plant, the command u_k computed
-from the samples at t_k reaches the plant in the same step.  libcosim's
-``fixed_step_algorithm`` (libcosim ``src/cosim/algorithm/fixed_step_algorithm.cpp``
-and ``slave_simulator.cpp``) is Jacobi:
+Master schemes.  The bench's own master (:mod:`bench.schemes.drivers`,
+docs/INTERFACES.md) is Gauss-Seidel: trajectory -> controller -> plant, the
+command u_k computed from the samples at t_k reaches the plant in the same
+step.  libcosim's ``fixed_step_algorithm`` (libcosim
+``src/cosim/algorithm/fixed_step_algorithm.cpp`` and ``slave_simulator.cpp``)
+is Jacobi: all slaves are stepped in parallel with the inputs transferred
+after the step before, so the plant steps [t_k, t_k+1) with u_{k-1}: one
+sample of extra loop delay (Ecos and ``fmpy.simulate_ssp`` likewise).
+``write_ssp(..., target="jacobi")`` switches the controller's one-sample
+loop-delay compensation on (``delay_comp = 1``); with it libcosim and Ecos
+track within 1.5x of the bench's own run (tests/test_ssp.py).
 
-- initialisation: every slave's inputs are set (``do_iteration``: set
-  inputs, get outputs in initialisation mode, repeated n_slaves times), then
-  ``start_simulation`` = fmi2ExitInitializationMode followed by reading the
-  outputs, then one transfer of every connection (outputs -> inputs);
-- step k at t_k (the time is integer nanoseconds, ``t_k = k*2000000 ns``
-  converted to seconds as ``(k*2000000)/1e9``, the step size passed to
-  fmi2DoStep as ``t_k+1 - t_k`` in double, libcosim's ``to_double_duration``,
-  so it varies in the last bits from step to step): all slaves are stepped *in
-  parallel* (a worker pool), each one setting its buffered inputs, calling
-  fmi2DoStep(t_k, h) and reading its outputs; only after all have finished
-  are the outputs transferred to the connected inputs.
-
-So in libcosim the controller still computes u_k from x(t_k), p(t_k) and the
-references at t_k, but the plant steps [t_k, t_k+1) with the command of the
-step before, u_{k-1} (u_{-1} = the controller's output after
-initialisation, its start value 0): one sample of extra delay in the loop.
-:func:`run_jacobi` runs the very same scheme through fmpy (same FMUs, same
-call order per FMU, same step times) so that the two can be compared to
-rounding; the Gauss-Seidel bench run differs from it by the delay.
-
-Ecos (:func:`ecos_record`) steps the same Jacobi scheme with t_k+1 = t_k + h
-accumulated in double (``run_jacobi(..., clock="ecos")``).
-:func:`jacobi_reference` is the reference solution of the Jacobi loop (the
-bench's Radau reference solver), for tube checks of these runs: the stored
-references are Gauss-Seidel.
-
-Records: row k holds the samples at t_k (plant outputs, references) and the
-controller's outputs computed from them (u_k ...), as in bench.fmi.master; in
-the Jacobi scheme the plant applied u_{k-1} over [t_k, t_k+1).
-
-Also here, as the other way of running the plant outside the bench's
-master: :func:`run_me_loop`, the closed loop with the FMI 3.0 Model Exchange
-plant (fmu_src/fmi3/HydraulicPlantME.py) integrated by fmpy's CVode.
-See docs/TOOLS.md for what was measured.
+fmpy 0.3's ``simulate_ssp`` reads but does not apply the inline parameter
+sets; :func:`fmpy_parameter_set` gives the ``parameter_set`` argument it
+applies.  The runs in the tools, and the Jacobi scheme through fmpy, are in
+:mod:`bench.interop.cosim`; the Model Exchange loop in
+:mod:`bench.interop.me_loop` (both importable from here too).
 """
 import zipfile
 from pathlib import Path
