@@ -274,3 +274,23 @@ def test_fmu_check_agrees_with_in_process():
 def test_bad_effects_spec_is_one_line_error(tmp_path, capsys):
     assert main(["paper", "--quick", "--out", str(tmp_path), "--effects", "nonsense"]) == 2
     assert "unknown effect" in capsys.readouterr().err
+
+
+def test_report_is_put_in_place_as_one_set(tmp_path):
+    """The report folder is written beside and renamed into place: a failed (or
+    killed) write leaves the previous report whole and no half-written folder."""
+    from bench.apps.paper.run import _output_set
+    out = tmp_path / "paper"
+    out.mkdir()
+    (out / "index.html").write_text("old")
+    with pytest.raises(RuntimeError):
+        with _output_set(out) as tmp:
+            (tmp / "index.html").write_text("new, half")
+            raise RuntimeError("killed")
+    assert (out / "index.html").read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["paper"]
+    with _output_set(out) as tmp:
+        assert not (tmp / "index.html").exists()
+        (tmp / "index.html").write_text("new")
+    assert (out / "index.html").read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["paper"]

@@ -71,7 +71,7 @@ def write_figures(res, out, say=None, dpi=None):
         _save(fig, out / name, dpi)
         figs.append((name, caption, section))
         if say:
-            say(f"paper: figure {out / name}", flush=True)
+            say(f"paper: figure {name}", flush=True)
 
     # Figs. 3-4
     fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex=True, constrained_layout=True)

@@ -24,7 +24,11 @@ of 10, the figures are written at 1x resolution; the 2 Hz sines, the steps, the
 path and the identification stay in full (a shorter sweep biases beta by
 ~10 %, and the 2 Hz errors need several periods).
 """
+import contextlib
 import math
+import os
+import shutil
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -180,19 +184,50 @@ def run_paper(out=DEFAULT_OUT, quick=False, seed=1, effects=None, figures=True,
     res.claims = _claims.claims(res)
     res.differences = _claims.differences(res)
     if figures:
-        from .figures import write_figures
-        from .page import write_index
-        from .results import write_metrics_csv, write_results_json
         out = Path(out)
-        res.figures = write_figures(res, out, say)
-        res.seconds = time.perf_counter() - t_start
-        res.cpu_seconds = time.process_time() - c_start
-        res.outputs["results.json"] = write_results_json(res, out / "results.json")
-        res.outputs["metrics.csv"] = write_metrics_csv(res, out / "metrics.csv")
-        res.index = write_index(res, out)
+        with _output_set(out) as tmp:
+            _write_outputs(res, tmp, say, t_start, c_start)
+        res.index = out / "index.html"
+        res.outputs = {k: out / v.name for k, v in res.outputs.items()}
     res.seconds = time.perf_counter() - t_start
     res.cpu_seconds = time.process_time() - c_start
     return res
+
+
+def _write_outputs(res, out, say, t_start, c_start):
+    from .figures import write_figures
+    from .page import write_index
+    from .results import write_metrics_csv, write_results_json
+    res.figures = write_figures(res, out, say)
+    res.seconds = time.perf_counter() - t_start
+    res.cpu_seconds = time.process_time() - c_start
+    res.outputs["results.json"] = write_results_json(res, out / "results.json")
+    res.outputs["metrics.csv"] = write_metrics_csv(res, out / "metrics.csv")
+    write_index(res, out)
+
+
+@contextlib.contextmanager
+def _output_set(out):
+    """Write the report into a fresh sibling folder and put it in place as one set:
+    a killed run leaves the previous report (or none), never half of one."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(tmp, 0o777 & ~mask)       # mkdtemp makes it 0700; the report is an ordinary folder
+    try:
+        yield tmp
+        old = None
+        if out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
+            old.rmdir()
+            out.rename(old)
+        tmp.rename(out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def _summary(m, force=False):
