@@ -56,6 +56,7 @@ SIZES = {
     PduType.CFG_output: 16, PduType.CFG_clear: 4, PduType.CFG_target_network_information: 13,
     PduType.CFG_source_network_information: 13, PduType.INF_state: 4, PduType.RSP_ack: 4,
     PduType.RSP_nack: 8, PduType.RSP_state_ack: 5, PduType.NTF_state_changed: 3,
+    PduType.CFG_scope: 7, PduType.INF_error: 4, PduType.RSP_error_ack: 6,
 }
 
 
@@ -66,7 +67,8 @@ def _fields(ptype):
             "numerator": 1, "denominator": 500, "steps": 3, "data_id": 0x1234, "pos": 2,
             "target_vr": 2 ** 40 + 5, "source_vr": 9, "source_data_type": dcp.DataType.float64,
             "transport_protocol": dcp.UDP_IPv4, "port": 48500, "ip": dcp.ip_to_u32("127.0.0.1"),
-            "resp_seq": 0xFFFF, "sender": 1, "exp_seq": 3, "error": Error.INVALID_UUID}
+            "resp_seq": 0xFFFF, "sender": 1, "exp_seq": 3, "error": Error.INVALID_UUID,
+            "scope": dcp.Scope.Run_NonRealTime}
     return {n: vals[n] for n in names}
 
 

@@ -74,30 +74,12 @@ class FmuControllerSide:
     backend = "fmu"
 
     def __init__(self, exp, fmu_dir=None):
-        from bench.fmi.master import (
-            CONTROLLER_IO,
-            TRAJ_OUTPUTS,
-            FmuUnit,
-            controller_parameters,
-            fmu_path,
-            trajectory_parameters,
-        )
+        from bench.fmi.master import CONTROLLER_IO, TRAJ_OUTPUTS, open_units
         self.exp = exp
-        self.units = []
-        try:
-            self.traj = FmuUnit("Trajectory", fmu_path("Trajectory", fmu_dir), "Trajectory_hil")
-            self.units.append(self.traj)
-            self.ctrl = FmuUnit(exp.controller_fmu, fmu_path(exp.controller_fmu, fmu_dir),
-                                f"{exp.controller_fmu}_hil")
-            self.units.append(self.ctrl)
-            self.traj.set_parameters(trajectory_parameters(exp), optional=("u_prbs", "u_prbs_dt"))
-            self.ctrl.set_parameters(controller_parameters(exp))
-            stop = (exp.n - 1) * exp.Ts
-            self.traj.initialize(exp.Ts, stop)
-            self.ctrl.initialize(exp.Ts, stop)
-        except BaseException:
-            self.close()
-            raise
+        # the same set-up as the offline loop (parameters from the experiment's slots)
+        units = open_units(exp, ("Trajectory", exp.controller_fmu), fmu_dir, suffix="_hil")
+        self.traj, self.ctrl = units["Trajectory"], units[exp.controller_fmu]
+        self.units = [self.traj, self.ctrl]
         ins, outs = CONTROLLER_IO[exp.controller_fmu]
         self.ref_names = tuple(TRAJ_OUTPUTS)
         self.out_names = tuple(outs)

@@ -34,11 +34,14 @@ CFG_target_network_info    0x25   seq, rcv, u16 data_id, u8 transport_protocol,
 CFG_source_network_info    0x26   as 0x25                                 (13)
 CFG_parameter              0x27   seq, rcv, u64 parameter_vr, u8 source_data_type,
                                   value bytes                             (13 + n)
+CFG_scope                  0x2B   seq, rcv, u16 data_id, u8 scope         (7)
 INF_state                  0x80   seq, rcv                                (4)
+INF_error                  0x81   seq, rcv                                (4)
 RSP_ack                    0xB0   u16 resp_seq_id, u8 sender              (4)
 RSP_nack                   0xB1   u16 resp_seq_id, u8 sender, u16 exp_seq_id,
                                   u16 error_code                          (8)
 RSP_state_ack              0xB2   u16 resp_seq_id, u8 sender, u8 state_id (5)
+RSP_error_ack              0xB3   u16 resp_seq_id, u8 sender, u16 error   (6)
 NTF_state_changed          0xE0   u8 sender, u8 state_id                  (3)
 DAT_input_output           0xF0   u16 pdu_seq_id, u16 data_id, payload    (5 + n)
 =========================  =====  =================================================
@@ -46,14 +49,24 @@ DAT_input_output           0xF0   u16 pdu_seq_id, u16 data_id, payload    (5 + n
 The ip of the network information is the address as a u32 written
 little-endian (127.0.0.1 = bytes 01 00 00 7F), as the reference
 implementation does.  ``STC_run``'s start_time is UNIX time in seconds, 0 =
-"now" (on reception).  Not implemented: STC_do_step (non-real-time mode
-only), DAT_parameter, CFG_tunable_parameter, CFG_param_network_information,
-CFG_logging, CFG_scope, INF_error, INF_log, NTF_log, RSP_error_ack,
-RSP_log_ack: a slave answers them with RSP_nack NOT_SUPPORTED_PDU.
+"now" (on reception).  Not supported (RSP_nack NOT_SUPPORTED_PDU, as DCPLib
+answers a soft-real-time slave without logging): STC_do_step,
+CFG_tunable_parameter, CFG_param_network_information, CFG_logging, INF_log;
+DAT_parameter is dropped.
 
-Slave states (the subset of the DCP state machine; the intermediate states
-are left by the slave itself when its work is done, each change is
-announced with NTF_state_changed)::
+The package, one concept per module:
+
+- :mod:`~bench.hil.dcp.constants`: type ids, states, data types, scopes,
+  the full error table;
+- :mod:`~bench.hil.dcp.pdu`: layouts, encode/decode, the DAT codec;
+- :mod:`~bench.hil.dcp.description`: the slave description XML;
+- :mod:`~bench.hil.dcp.states`: the state machine and
+  :class:`SlaveProtocol`, the checks DCPLib's slave makes on every PDU, in
+  its order (the module docstring lists them);
+- :mod:`~bench.hil.dcp.link`: the UDP socket and the seeded fault injector.
+
+Slave states (the intermediate states are left by the slave itself when its
+work is done, each change is announced with NTF_state_changed)::
 
     ALIVE --STC_register--> CONFIGURATION      (CFG_* accepted here, acked)
     CONFIGURATION --STC_prepare--> PREPARING -> PREPARED
@@ -65,40 +78,38 @@ announced with NTF_state_changed)::
     any of PREPARING..RUNNING --STC_stop--> STOPPING -> STOPPED
     STOPPED --STC_reset--> CONFIGURATION;  STOPPED --STC_deregister--> ALIVE
     CONFIGURATION --STC_deregister--> ALIVE
-    RUNNING, peer silent --> ERROR_HANDLING -> ERROR_RESOLVED (fail-safe applied)
+    heartbeat missed (if declared), failed FMU call --> ERROR_HANDLING
+        -> ERROR_RESOLVED (fail-safe applied; INF_error: the error code)
     ERROR_RESOLVED --STC_reset--> CONFIGURATION, --STC_deregister--> ALIVE
-
-INF_state is answered (RSP_state_ack) in every state.  A control PDU is
-answered RSP_ack, or RSP_nack with the error code (wrong state:
-PROTOCOL_ERROR_PDU_NOT_ALLOWED_IN_THIS_STATE; state_id not the slave's:
-INVALID_STATE_ID; out-of-order sequence id: INVALID_SEQUENCE_ID with the
-expected one; ...).  A repeated control PDU (same sequence id as the last
-one) is a retransmission: the slave sends its last response again.
 
 Operating mode: soft real time (SRT): the slave steps on its own clock and
 a missed deadline is counted, not fatal.
 
-How the bench uses it (bench.hil.plant_slave / bench.hil.controller_master):
+How the bench uses it (bench.hil.plant_slave / bench.hil.controller_master;
+a user's guide for other DCP tools: docs/HIL.md):
 
 - one UDP socket per side carries control and data PDUs; the master
   registers with the slave's control address, configures the slave's output
   data id to its own address (CFG_target_network_information) and sends its
-  commands to the slave's control port (CFG_source_network_information
-  names it); one master per slave at a time;
+  commands to the slave's port (CFG_source_network_information names it);
+  one master per slave at a time;
 - STC_register carries the slave description's uuid, which is the FMU's
   GUID: a master with the description of another FMU (or of an older build)
   is refused with RSP_nack INVALID_UUID;
-- data id 1: master -> slave, the command (u, float64); data id 2: slave ->
-  master, the plant outputs (x, v, p1, p2, F, float64); CFG_steps 1 for
-  both (the only value accepted); CFG_time_res 1/rate;
-- the DAT_input_output sequence id is the sample index k (mod 2**16):
-  both sides send exactly one data PDU per period, so it is also the
-  standard's per-data-id PDU counter; receivers unwrap it and count
-  duplicates, reordered, late and lost PDUs;
-- the plant's parameters (rig values, initial state) go in CFG_parameter
-  (float64, int32 for FMI Integer) before STC_prepare;
-- control PDUs are retransmitted by the master (5 times, 0.2 s apart); no
-  heartbeat: a silent peer is detected on the data stream (timeouts).
+- the bench's master: data id 1 master -> slave, the command (u, float64);
+  data id 2 slave -> master, the plant outputs (x, v, p1, p2, F, float64);
+  CFG_scope Initialization_Run_NonRealTime, CFG_steps 1 for both,
+  CFG_time_res 1/rate; the plant's parameters in CFG_parameter before
+  STC_prepare;
+- each side numbers its DAT_input_output per data id from 0 (the slave's
+  initial-outputs sample is id 0, its running samples go on from 1);
+  receivers unwrap the u16 ids and count duplicates, reordered, late and
+  lost PDUs;
+- control sequence ids go up by one from STC_register's; after the ACK of
+  CFG_clear or STC_reset they restart at the register's id + 1 (DCPLib);
+  the master retransmits an unanswered control PDU (5 times, 0.2 s apart)
+  and takes INVALID_SEQUENCE_ID with the next id as "already done", and
+  sends INF_state as heartbeat.
 """
 from bench.hil.dcp.constants import (
                                      MAJOR_VERSION,
