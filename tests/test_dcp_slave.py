@@ -416,6 +416,28 @@ def test_heartbeat_missed_takes_the_error_path_and_inf_error_answers(tmp_path):
         s.close()
 
 
+def test_a_failing_model_takes_the_error_path(raw):
+    """A parameter the model refuses at STC_initialize (stroke < 0): ERROR_HANDLING
+    -> ERROR_RESOLVED, announced; INF_error gives PROTOCOL_ERROR_GENERIC, the
+    log the model's message; STC_deregister from ERROR_RESOLVED ends the session."""
+    raw.register()
+    raw.configure()
+    d = raw.slave.desc
+    r = raw.tx(PduType.CFG_parameter, parameter_vr=d.var("stroke").vr,
+               source_data_type=DataType.float64, value=struct.pack("<d", -1.0))
+    assert _kinds(r) == [("RSP_ack", raw.seq)]
+    raw.stc(PduType.STC_prepare, State.CONFIGURATION, until=State.PREPARED)
+    raw.stc(PduType.STC_configure, State.PREPARED, until=State.CONFIGURED)
+    r = raw.stc(PduType.STC_initialize, State.CONFIGURED, until=State.ERROR_RESOLVED)
+    assert _kinds(r) == [("RSP_ack", raw.seq), ("NTF", State.INITIALIZING),
+                         ("NTF", State.ERROR_HANDLING), ("NTF", State.ERROR_RESOLVED)]
+    r = raw.tx(PduType.INF_error)
+    assert _kinds(r) == [("RSP_error_ack", Error.PROTOCOL_ERROR_GENERIC)]
+    r = raw.stc(PduType.STC_deregister, State.ERROR_RESOLVED)
+    assert _kinds(r) == [("RSP_ack", raw.seq), ("NTF", State.ALIVE)]
+    assert "STC_initialize failed:" in raw.slave.log and "stroke = -1.0 must be > 0" in raw.slave.log
+
+
 def test_time_resolution_other_than_the_fixed_one_is_refused(raw):
     """Point 10 (and issue 17: 1/1 cannot make the slave run at Ts = 1 s)."""
     raw.register()

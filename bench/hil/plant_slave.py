@@ -811,7 +811,11 @@ class DcpPlantSlave:
         hb_ns = int(self.heartbeat * 1e9) if self.heartbeat else None
         while self.state != State.ALIVE:
             if self.state == State.RUNNING:
-                self._run()
+                try:
+                    self._run()
+                except BenchError as exc:   # a failed FMU call: the error path, not a crash
+                    self.timing.wall_end_ns = self.timing.wall_end_ns or time.perf_counter_ns()
+                    self._error(Error.PROTOCOL_ERROR_GENERIC, f"run failed: {exc}")
                 continue
             pkt = self.link.recv(0.05)
             if pkt is not None:
