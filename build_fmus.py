@@ -18,10 +18,10 @@ import sys
 from pathlib import Path
 
 try:
-    import fmubuild
+    import fmubuild  # noqa: F401
 except ImportError:  # a checkout without the editable install
     sys.path.insert(0, str(Path(__file__).resolve().parent / "fmu_src"))
-    import fmubuild
+    import fmubuild  # noqa: F401
 
 from fmubuild import build, built_digest, is_fresh, source_digest  # noqa: F401,E402
 from fmubuild.__main__ import main  # noqa: E402

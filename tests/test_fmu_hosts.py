@@ -20,7 +20,6 @@ import zipfile
 from pathlib import Path
 
 import pytest
-
 from interop import tool
 
 pytestmark = [pytest.mark.fmu, pytest.mark.interop]

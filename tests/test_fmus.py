@@ -24,8 +24,9 @@ fmpy = pytest.importorskip("fmpy")
 from fmpy import read_model_description  # noqa: E402
 from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
-
-from hydroservo import closed_loop, controller as ctl, trajectory as tr  # noqa: E402
+from hydroservo import closed_loop  # noqa: E402
+from hydroservo import controller as ctl  # noqa: E402
+from hydroservo import trajectory as tr  # noqa: E402
 from hydroservo.plant import Plant, equilibrium_pressures  # noqa: E402
 from hydroservo.rig import nominal_rig  # noqa: E402
 
@@ -98,8 +99,12 @@ _LOGGER = None
 def _callbacks(env):
     global _LOGGER
     from fmpy import calloc, free
-    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+    from fmpy.fmi2 import (
+        fmi2CallbackAllocateMemoryTYPE,
+        fmi2CallbackFreeMemoryTYPE,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+    )
     from fmpy.logging import addLoggerProxy
     if _LOGGER is None:
         _LOGGER = (fmi2CallbackLoggerTYPE(_dispatch), fmi2CallbackAllocateMemoryTYPE(calloc),

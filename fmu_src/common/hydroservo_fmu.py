@@ -18,9 +18,17 @@ import json
 import math
 
 from hydroservo.errors import BenchError, ParameterError
-from hydroservo.parameters import (EFFECT_KEYS, EFFECTS_OFF, NUMERIC_KEYS, PLANT_INDEX,
-                                   PLANT_PARAMETERS, PLANT_RIG_KEYS, RIG_KEY_INFO,
-                                   parameter_info, plant_vector)
+from hydroservo.parameters import (
+    EFFECT_KEYS,
+    EFFECTS_OFF,
+    NUMERIC_KEYS,
+    PLANT_INDEX,
+    PLANT_PARAMETERS,
+    PLANT_RIG_KEYS,
+    RIG_KEY_INFO,
+    parameter_info,
+    plant_vector,
+)
 from hydroservo.plant import check_plant_parameters
 from hydroservo.rig import nominal_rig, validate_rig
 

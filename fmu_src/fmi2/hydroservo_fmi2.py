@@ -38,16 +38,27 @@ process keeps running the code it loaded first.
 """
 import math
 
+from hydroservo import __version__
+from hydroservo_fmu import (
+    DEFAULT_STEP,
+    MAX_SUBSTEPS,
+    NUMERIC_KEYS,
+    PLANT_INDEX,
+    PLANT_RIG_KEYS,
+    BenchError,
+    check_positive,
+    check_range,
+    nominal_values,
+    parameter_info,
+    plant_vector_from,
+    state_from_bytes,
+    state_to_bytes,
+    tolist,
+)
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.fmi2slave import Fmi2Slave
 from pythonfmu.variables import Integer, Real
-
-from hydroservo import __version__
-from hydroservo_fmu import (DEFAULT_STEP, MAX_SUBSTEPS, NUMERIC_KEYS, PLANT_INDEX,
-                            PLANT_RIG_KEYS, BenchError, check_positive,
-                            check_range, nominal_values, parameter_info, plant_vector_from,
-                            state_from_bytes, state_to_bytes, tolist)
 
 __all__ = ["SlaveBase", "PlantSlave", "hold_globals", "DEFAULT_STEP"]
 

@@ -8,12 +8,10 @@ outputs are the state at the end of the step.  Same variable and parameter
 names as HydraulicPlant (docs/INTERFACES.md), so the two generations give
 the same numbers bit for bit.
 """
+import hydroservo_fmu as fs
+from hydroservo_fmi3 import F_DESCRIPTION, OUTPUTS, Float64, Fmi3Causality, Fmi3Initial, Fmi3Variability, PlantBase3
 from pythonfmu3 import Fmi3SlaveBase
 from pythonfmu3.cosimulation import CoSimulation
-
-import hydroservo_fmu as fs
-from hydroservo_fmi3 import (F_DESCRIPTION, OUTPUTS, Fmi3Causality, Fmi3Initial, Fmi3Variability,
-                             Float64, PlantBase3)
 
 
 class HydraulicPlant3(PlantBase3, Fmi3SlaveBase, CoSimulation):

@@ -46,11 +46,19 @@ stop.
 """
 import math
 
-from pythonfmu3 import Fmi3SlaveBase, ModelExchange
-
 import hydroservo_fmu as fs
-from hydroservo_fmi3 import (F_DESCRIPTION, OUTPUTS, Fmi3Causality, Fmi3Initial, Fmi3Variability,
-                             Float64, Int32, PlantBase3, saturate)
+from hydroservo_fmi3 import (
+    F_DESCRIPTION,
+    OUTPUTS,
+    Float64,
+    Fmi3Causality,
+    Fmi3Initial,
+    Fmi3Variability,
+    Int32,
+    PlantBase3,
+    saturate,
+)
+from pythonfmu3 import Fmi3SlaveBase, ModelExchange
 
 #: Nominal magnitudes of the states (the importer's absolute tolerances are
 #: scaled with them): m, m/s, Pa, Pa.

@@ -23,14 +23,13 @@ name): hence ``hydroservo_fmi3``.
 """
 import math
 
+import hydroservo_fmu as fs
+from hydroservo import __version__
+from hydroservo.errors import BenchError
+from hydroservo.parameters import PLANT_INDEX
 from pythonfmu3 import Fmi3Causality, Fmi3Initial, Fmi3SlaveBase, Fmi3Status, Fmi3Variability
 from pythonfmu3.default_experiment import DefaultExperiment
 from pythonfmu3.variables import Float64, Int32
-
-from hydroservo import __version__
-import hydroservo_fmu as fs
-from hydroservo.errors import BenchError
-from hydroservo.parameters import PLANT_INDEX
 
 PHASE_INSTANTIATED, PHASE_INIT, PHASE_RUN, PHASE_TERMINATED = range(4)
 

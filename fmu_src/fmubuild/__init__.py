@@ -19,8 +19,7 @@ import subprocess
 import sys
 
 from .digest import built_digest, is_fresh, source_digest
-from .paths import (DEFAULT_OUT, FMI2_MODELS, FMI3_MODELS, MODELS, OPTIONAL_MODELS, ROOT, SRC,
-                    generation)
+from .paths import DEFAULT_OUT, FMI2_MODELS, FMI3_MODELS, MODELS, OPTIONAL_MODELS, ROOT, SRC, generation
 
 __all__ = ["build", "source_digest", "built_digest", "is_fresh", "stale", "default_models",
            "MODELS", "FMI2_MODELS", "FMI3_MODELS", "OPTIONAL_MODELS", "DEFAULT_OUT", "SRC",

@@ -14,6 +14,7 @@ Per FMU:
 5. ``fmpy.validation.validate_fmu``: any problem is reported.
 """
 import io
+import os
 import shutil
 import subprocess
 import tempfile
@@ -153,9 +154,8 @@ def build_here(models, out, quiet=False):
     quiet : bool
         No progress lines.
     """
-    from fmpy.validation import validate_fmu
-
     import hydroservo  # noqa: F401  the installed core, before any staged copy
+    from fmpy.validation import validate_fmu
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = {}
@@ -177,7 +177,8 @@ def build_here(models, out, quiet=False):
             floors = []
             notes = _postprocess(built, model, gen, shims[gen], floors)
             dest = out / f"{model}.fmu"
-            tmp_dest = dest.with_suffix(".fmu.part")
+            # a name of this process's own: builds of the same folder may run at once
+            tmp_dest = dest.with_name(f".{dest.name}.{os.getpid()}.part")
             shutil.copyfile(built, tmp_dest)
             tmp_dest.replace(dest)   # atomic: readers never see half an FMU
             problems = validate_fmu(str(dest))

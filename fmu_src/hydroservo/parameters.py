@@ -103,7 +103,8 @@ PLANT_PARAMETERS = (
     Parameter("air_kappa", "1", "polytropic exponent of the entrained air", 1.0, 1.4),
     Parameter("p_atm", "Pa", "atmospheric pressure (absolute) for the air model", 5e4, 2e5),
     Parameter("supply_droop", "1", "fractional supply pressure drop at rated flow c*u_max*sqrt(ps)", 0.0, 0.5),
-    Parameter("v_smooth", "m/s", "friction without sticking: sign(v) smoothed as tanh(v/v_smooth) (0: Karnopp sticking)", 0.0, 0.1),
+    Parameter("v_smooth", "m/s", "friction without sticking: sign(v) smoothed as tanh(v/v_smooth) "
+              "(0: Karnopp sticking)", 0.0, 0.1),
 )
 assert len(PLANT_PARAMETERS) == N_PLANT
 
