@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bench.experiment import slots
 from bench.fmi import master
 from bench.experiment.scenarios import get_scenario
 from hydroservo import controller as ctl
@@ -112,9 +113,12 @@ def test_master_sets_every_parameter_of_the_fmus(fmu_dir):
         for fmu_name, values in given.items():
             _, md = master.load_fmu(master.fmu_path(fmu_name, fmu_dir))
             declared = {v.name for v in md.modelVariables if v.causality == "parameter"}
-            optional = {"u_prbs", "u_prbs_dt"}
+            # names an FMU may lack while their value is the default (a setting of the
+            # other law family, a feature an older FMU does not have)
+            optional = dict(slots.OPTIONAL_TRAJECTORY, **slots.OPTIONAL_SETTINGS)
             assert declared <= set(values), f"{fmu_name}: not set {sorted(declared - set(values))}"
-            assert set(values) - declared <= optional, f"{fmu_name}: unknown {set(values) - declared}"
+            extra = {k for k in set(values) - declared if not (k in optional and values[k] == optional[k])}
+            assert not extra, f"{fmu_name}: unknown {extra}"
 
 
 def test_in_process_runner_is_closed_loop_simulate():

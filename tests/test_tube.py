@@ -140,7 +140,9 @@ def _checks(name, trace):
 @pytest.mark.parametrize("name,change,failing", [
     ("force_sine_20hz", dict(c1=1.01), {"p1", "p2"}),
     ("step_rise_0.15s_p", dict(c1=1.01), {"p1", "p2"}),
-    ("position_sine_8.5hz", dict(beta=1.01), {"p1", "p2", "F"}),
+    # with the sampled force law (issue 14) a 1 % beta error shows in p2 and u
+    # (relative excursions 0.66 and 3.6), no longer in p1 and F
+    ("position_sine_8.5hz", dict(beta=1.01), {"p2", "u"}),
     ("position_sine_8.5hz", dict(c1=1.01), {"p2"}),
 ])
 def test_one_percent_parameter_change_fails(name, change, failing):
