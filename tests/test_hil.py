@@ -25,10 +25,15 @@ from bench.hil.plant_slave import InputChannel
 
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "build" / "fmus"
-NEEDS_FMUS = pytest.mark.skipif(
+_HAVE_FMUS = pytest.mark.skipif(
     not all((FMU_DIR / f"{n}.fmu").is_file() for n in
             ("HydraulicPlant", "NonlinearController", "Trajectory")),
     reason="FMUs not built (python build_fmus.py)")
+
+
+def NEEDS_FMUS(test):
+    """A loopback HIL test with the FMUs (markers hil, fmu)."""
+    return pytest.mark.fmu(pytest.mark.hil(_HAVE_FMUS(test)))
 SCENARIO = "position_sine_2hz"
 
 
@@ -365,6 +370,7 @@ def _assert_same(rec, data, cols=("u", "x", "p1", "p2", "v", "F", "x_ref", "F_re
                                    err_msg=c)
 
 
+@pytest.mark.slow
 @NEEDS_FMUS
 def test_loopback_run_is_the_offline_cosimulation_with_its_misses(slave, tmp_path):
     """A 5 s real-time run equals, sample by sample, the offline co-simulation
@@ -376,6 +382,7 @@ def test_loopback_run_is_the_offline_cosimulation_with_its_misses(slave, tmp_pat
     _assert_same(rec, off)
 
 
+@pytest.mark.slow
 @NEEDS_FMUS
 def test_loopback_run_matches_the_offline_cosimulation(slave, tmp_path):
     """5 s in real time with nothing lost and no sample late: the offline
@@ -477,6 +484,7 @@ def test_wrong_slave_is_refused_with_a_message(slave, tmp_path):
         _run(slave, duration=0.1, slave_description=bad)
 
 
+@pytest.mark.slow
 @NEEDS_FMUS
 def test_vanishing_master_ends_the_plant_run_cleanly(tmp_path):
     s = Slave(tmp_path, "--heartbeat", "1", "--release", "1", role="rig")
@@ -505,6 +513,7 @@ def test_vanishing_master_ends_the_plant_run_cleanly(tmp_path):
     assert r["steps"] > 100 and r["ended"] != "deregistered"
 
 
+@pytest.mark.slow
 @NEEDS_FMUS
 def test_vanishing_plant_ends_the_controller_run_cleanly(tmp_path):
     s = Slave(tmp_path)
