@@ -20,7 +20,8 @@ _STYLE = ("body{font-family:sans-serif;max-width:1250px;margin:auto;padding:1em;
           "padding:3px 6px;font-size:90%;vertical-align:top}th{background:#eee}"
           "img{max-width:100%}figure{margin:1em 0}figcaption{font-size:95%;color:#333}"
           "section{border-top:2px solid #ddd;margin-top:1.5em}"
-          "td.num{text-align:right;white-space:nowrap}")
+          "td.num{text-align:right;white-space:nowrap}"
+          "div.wide{overflow-x:auto;max-width:100%}div.wide td,div.wide th{font-size:80%}")
 
 
 def _table(headers, rows, num_from=None):
@@ -40,13 +41,14 @@ def _claim_rows(rows):
                   [(r["claim"], r["paper"], r["nominal"], r["rig"]) for r in rows])
 
 
-def _num(v, unit):
+def _num(v, unit, name=""):
+    """A metric cell: settling 0 -> "at move end", inf -> "never"."""
     if v is None:
         return "-"
-    if unit in ("mm",):
-        return f"{v:.4g}"
-    if unit == "s":
-        return "inf" if v == float("inf") else f"{v:.3f}"
+    if name == "settling_time":
+        if v == 0.0:
+            return "at move end"
+        return "never" if v == float("inf") else f"{v:.3f}"
     return f"{v:.4g}"
 
 
@@ -157,10 +159,11 @@ def write_index(res, out):
             r = run_row(col, key, run)
             rows.append([col, key, run.item.scenario, run.item.controller, run.item.friction,
                          run.item.figures]
-                        + [_num(r[f"{name} [{unit}]"], unit) for name, unit, _ in METRIC_COLUMNS])
-    parts.append(_table(heads, rows, num_from=6))
-    parts.append("<p>settling time 0: inside the band when the move ends; inf: never inside "
-                 "the band within the run.</p></section>")
+                        + [_num(r[f"{name} [{unit}]"], unit, name) for name, unit, _ in METRIC_COLUMNS])
+    parts.append("<div class='wide'>" + _table(heads, rows, num_from=6) + "</div>")
+    parts.append("<p>settling time: \"at move end\" = inside the 2 % band when the move ends; "
+                 "\"never\" = not inside the band within the run. '-': the metric does not apply "
+                 "to the run.</p></section>")
     parts.append("</body></html>")
     path = out / "index.html"
     atomic_write(path, "\n".join(parts))
