@@ -723,45 +723,77 @@ def write_outputs(out, rec, report, master, exp):
                            title=f"HIL start lateness, scenario {exp.scenario.name}")
 
 
+class _ReplayPlant:
+    """Plant stepper of the Gauss-Seidel driver that replays a HIL run's misses:
+    sample k gives the plant output the HIL master used (``age`` samples old),
+    and the plant FMU steps as the slave did, step p with the command it
+    applied (``applied[p]``: the bus row of that command; -1/-2: u = 0)."""
+
+    def __init__(self, unit, bus, outputs, age, applied, Ts):
+        self.unit, self.bus, self.age, self.applied, self.Ts = unit, bus, age, applied, Ts
+        self.vr, self.nvr = unit.vr_array(outputs, ("output",))
+        self.u_vr, _ = unit.vr_array(["u"], ("input",))
+        self.cols = [bus.col[n] for n in outputs]
+        self.o_u = bus.col["u"]
+        self.buf = np.zeros(self.nvr)
+        self.u = np.zeros(1)
+        self.ys = [self._read()]
+        self.p = 0
+
+    def _read(self):
+        u = self.unit
+        s = u.get_real(u.c, self.vr, self.nvr, self.buf.ctypes.data)
+        if s:
+            u.fail(s, "fmi2GetReal")
+        return self.buf.copy()
+
+    def sample(self, k, t):
+        need = k - int(self.age[k])
+        unit, bus = self.unit, self.bus
+        while len(self.ys) <= need:   # the plant ran ahead of the master
+            j = self.applied[self.p]
+            if j >= k + 1:
+                raise ValueError(f"plant step {self.p} applied command {j}, not computed yet")
+            self.u[0] = bus.work[j, self.o_u] if j >= 0 else 0.0
+            s = unit.set_real(unit.c, self.u_vr, 1, self.u.ctypes.data)
+            if s:
+                unit.fail(s, "fmi2SetReal", t)
+            s = unit.do_step(unit.c, self.p * self.Ts, self.Ts, 1)
+            if s:
+                unit.fail(s, "fmi2DoStep", t)
+            self.p += 1
+            self.ys.append(self._read())
+        bus.work[k, self.cols] = self.ys[need]
+
+    def step(self, k, t, h, row):
+        pass   # the plant steps in sample(), as the slave stepped
+
+
 def replay_offline(rec, applied, exp=None, fmu_dir=None, plant_fmu="HydraulicPlant"):
     """The offline co-simulation of a HIL run *with its timing misses*: the
-    same FMUs stepped in process, where row k's controller reads the plant
-    output the HIL master used (``y_age`` of the record) and plant step k
-    applies the command the slave applied (``applied``, the slave's
+    same FMUs in bench.schemes' Gauss-Seidel driver (the bench's sampled-data
+    convention, bench.fmi.FmuLoop's set-up), where row k's controller reads
+    the plant output the HIL master used (``y_age`` of the record) and plant
+    step k applies the command the slave applied (``applied``, the slave's
     ``--record-steps`` report: command index, -1 fail-safe, -2 none yet).
     With no miss it is :func:`bench.fmi.master.run_fmus`; with misses it must
     still give the HIL run's numbers exactly.  Returns an array like the
     record's data (without y_age)."""
-    from bench.fmi.master import fmu_path, plant_parameters
-    from bench.hil.plant_slave import FmuPlantModel
+    from bench.fmi.loop import FmuLoop
+    from bench.schemes import drivers
     if exp is None:
         raise ValueError("replay_offline needs the experiment (bench.fmi.master.experiment)")
+    if plant_fmu != "HydraulicPlant":
+        raise ValueError("replay_offline replays the HydraulicPlant FMU")
     n = len(rec)
-    age = np.asarray(rec["y_age"], dtype=int)
-    plant = FmuPlantModel(plant_fmu, fmu_path(plant_fmu, fmu_dir))
-    side = FmuControllerSide(exp, fmu_dir)
-    out = np.full((n, len(side.columns)), np.nan)
+    loop = FmuLoop(exp, fmu_dir)
     try:
-        plant.instantiate(plant_parameters(exp))
-        plant.initialize(exp.Ts)
-        plant.io(["u"], PLANT_OUTPUTS)
-        ys = [tuple(plant.outputs())]
-        us = []
-        p = 0  # plant steps done
-        for m in range(n):
-            need = m - age[m]
-            while len(ys) <= need:  # the plant ran ahead of the master
-                j = applied[p]
-                if j >= len(us):
-                    raise ValueError(f"plant step {p} applied command {j}, not computed yet")
-                plant.set_inputs([us[j] if j >= 0 else 0.0])
-                plant.step(p * exp.Ts, exp.Ts)
-                p += 1
-                ys.append(tuple(plant.outputs()))
-            u = side.compute(m, m * exp.Ts, ys[need], out[m])
-            us.append(u)
-            side.advance(m * exp.Ts)
+        bus = drivers.Bus(loop.work_columns, n)
+        traj, ctrl, _ = loop.steppers(bus)
+        plant = _ReplayPlant(loop.plant, bus, loop.plant_order, np.asarray(rec["y_age"], int),
+                             applied, exp.Ts)
+        times, steps = drivers.uniform_clock(n, exp.Ts)
+        drivers.gauss_seidel(bus, traj, ctrl, plant, times, steps)
+        return bus.data([c for c in rec.columns if c != "y_age"])
     finally:
-        side.close()
-        plant.close()
-    return out
+        loop.close()
