@@ -8,10 +8,11 @@ resolution, network information, the plant's parameters of the scenario),
 initialises it, runs it, and closes the loop in real time:
 
     at its deadline k (phase-locked to the arrival of the slave's y_k):
-      wait for y_k (DAT_input_output, sequence id k) until deadline_k + window
-      (default 0.5*Ts), else keep the last y (counted);
+      wait for y_k (DAT_input_output, sequence id k + base: the slave numbers
+      its samples from 0, base = the samples it sent before RUNNING) until
+      deadline_k + window (default 0.5*Ts), else keep the last y (counted);
       read the Trajectory's references at t_k, set the controller FMU's
-      inputs, doStep(t_k, Ts), read u_k; send u_k (sequence id k);
+      inputs, doStep(t_k, Ts), read u_k; send u_k (sequence id k, this side's counter);
       Trajectory.doStep(t_k, Ts).
 
 Row k of the trace holds the plant's samples at t_k and u_k (the offline
@@ -22,7 +23,14 @@ A sample that misses its window is a one-sample delay of that y (here) or
 u (at the plant); both sides record them (``y_age`` in the trace, the
 slave's ``--record-steps`` report), and :func:`replay_offline` re-runs the
 same FMUs offline with exactly those misses: it reproduces a HIL run's
-numbers whatever the load (tests/test_hil.py).
+numbers whatever the load (tests/test_hil.py); it runs in the bench's
+Gauss-Seidel driver (bench.schemes.drivers) with a plant stepper that
+replays the misses.
+
+The session (issue 11): CFG_scope for both data ids, CFG_time_res, CFG_input,
+CFG_output, CFG_steps, the network information, the plant's parameters;
+INF_state as heartbeat; a refused STC_register (busy), an error state of the
+slave (INF_error) or a NACK become one-line errors (:class:`HilError`).
 
 Phase lock: the master's schedule ``t0 + k*Ts`` starts at the arrival of
 y_0 and is pulled earlier whenever a y_k arrives earlier than its deadline
@@ -686,7 +694,7 @@ def run_hil(scenario, plant, out=None, duration=None, controller=None, friction=
         master.close()
     report = master.report()
     meta = dict(exp.describe(), runner="HIL: controller FMUs here, plant DCP slave over UDP",
-                master=("real time 500 Hz; row k = plant samples at t_k (DAT sequence k) and "
+                master=("real time 500 Hz; row k = plant samples at t_k (DAT sequence k + base) and "
                         "u_k computed from them (docs/INTERFACES.md); a lost y_k is held"),
                 plant=f"{plant[0]}:{plant[1]}", slave=report["slave"])
     rec = Record(master.columns, np.ascontiguousarray(data), meta)
