@@ -17,9 +17,10 @@ SUDO=""
 [ "$(id -u)" -ne 0 ] && command -v sudo >/dev/null 2>&1 && SUDO="sudo"
 
 # libtbb12: Ecos.  python3 + libpython3.11: the plain Debian CPython (no numpy)
-# that the FMU host tests run the FMUs under, with env -i.
+# that the FMU host tests run the FMUs under, with env -i.  mingw-w64: the
+# win64 shims (built, not run).  binutils: objdump for the glibc-floor check.
 need_apt=""
-for pkg in libtbb12 python3 libpython3.11; do
+for pkg in libtbb12 python3 libpython3.11 gcc-mingw-w64-x86-64 binutils unzip; do
     dpkg -s "$pkg" >/dev/null 2>&1 || need_apt="$need_apt $pkg"
 done
 if [ -n "$need_apt" ] && command -v apt-get >/dev/null 2>&1; then
