@@ -294,3 +294,15 @@ def test_report_is_put_in_place_as_one_set(tmp_path):
         (tmp / "index.html").write_text("new")
     assert (out / "index.html").read_text() == "new"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["paper"]
+
+
+@pytest.mark.parametrize("name", [
+    "bench.apps.paper.catalogue", "bench.apps.paper.measures", "bench.apps.paper.studies",
+    "bench.apps.paper.claims", "bench.apps.paper.figures", "bench.apps.paper.page",
+    "bench.apps.paper.results", "bench.apps.paper.run", "bench.apps.paper.screenshot",
+    "hydroservo.controller"])
+def test_paper_package_and_controller_document_their_api(name):
+    """__all__, docstrings with numpydoc Parameters, return hints (the checker of
+    tests/test_api.py, applied to the paper package and the controller)."""
+    from test_api import test_module_declares_all_and_documents_its_api as check
+    check(name)

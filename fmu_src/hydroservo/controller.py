@@ -353,15 +353,27 @@ def _setting(name):
     raise KeyError(name)
 
 
-def table_slope_numbers(table_v, table_f, mass, Ts):
-    """Ts*S/m of each segment of a friction table (observer-stability numbers), a list."""
+def table_slope_numbers(table_v, table_f, mass, Ts) -> list:
+    """Ts*S/m of each segment of a friction table (observer-stability numbers), a list.
+
+    Parameters
+    ----------
+    table_v : sequence of float
+        Breakpoint velocities, m/s (increasing).
+    table_f : sequence of float
+        Friction forces at the breakpoints, N.
+    mass : float
+        The controller's model mass, kg.
+    Ts : float
+        Sampling period, s.
+    """
     tv = [float(v) for v in table_v]
     tf = [float(f) for f in table_f]
     return [Ts * abs((tf[i + 1] - tf[i]) / (tv[i + 1] - tv[i])) / mass
             for i in range(len(tv) - 1)]
 
 
-def limit_table_slope(table_v, table_f, mass, Ts, limit=TABLE_SLOPE_LIMIT, warn=True):
+def limit_table_slope(table_v, table_f, mass, Ts, limit=TABLE_SLOPE_LIMIT, warn=True) -> tuple:
     """The table with every segment steeper than Ts*S/m = ``limit`` flattened.
 
     A segment i -> i+1 that is too steep has its two end values pulled
@@ -370,6 +382,21 @@ def limit_table_slope(table_v, table_f, mass, Ts, limit=TABLE_SLOPE_LIMIT, warn=
     ``warn`` each message also goes out as a UserWarning naming the
     breakpoints, e.g. "friction table segment 3-4 (v = -0.002 .. 0.002 m/s):
     Ts*S/m = 1.60 > 1; flattened to ...".
+
+    Parameters
+    ----------
+    table_v : sequence of float
+        Breakpoint velocities, m/s (increasing).
+    table_f : sequence of float
+        Friction forces at the breakpoints, N.
+    mass : float
+        The controller's model mass, kg.
+    Ts : float
+        Sampling period, s.
+    limit : float
+        Largest Ts*S/m allowed (TABLE_SLOPE_LIMIT).
+    warn : bool
+        Also issue each message as a UserWarning.
     """
     tv = [float(v) for v in table_v]
     tf = [float(f) for f in table_f]
@@ -400,7 +427,7 @@ def limit_table_slope(table_v, table_f, mass, Ts, limit=TABLE_SLOPE_LIMIT, warn=
     return tf, msgs
 
 
-def controller_vector(rig, **settings):
+def controller_vector(rig, **settings) -> "np.ndarray":
     """Pc from a rig (the controller's own model copy) and settings.
 
     Parameters
@@ -463,6 +490,6 @@ def controller_vector(rig, **settings):
     return Pc
 
 
-def new_state():
+def new_state() -> "np.ndarray":
     """A fresh controller state (observer not started)."""
     return np.zeros(N_CSTATE)

@@ -59,7 +59,13 @@ COLUMN_TITLES = {"nominal": "nominal model (simulation, sec. IV)",
 
 
 def fmt_freq(f: float) -> str:
-    """Frequency as in the run keys: 2.0 -> '2hz', 8.5 -> '8.5hz'."""
+    """Frequency as in the run keys: 2.0 -> '2hz', 8.5 -> '8.5hz'.
+
+    Parameters
+    ----------
+    f : float
+        Frequency, Hz.
+    """
     return f"{f:g}hz"
 
 
@@ -113,7 +119,13 @@ def quick_durations(scenario) -> float:
     The 2 Hz sines keep their length: their errors come from stick-slip at
     the reversals, which differs from period to period, so a peak error
     needs several periods.  Force runs keep 0.5 s, and two periods after the
-    fit's 0.1 s settle at least (1.1 s at 2 Hz: no NaN amplitude ratio)."""
+    fit's 0.1 s settle at least (1.1 s at 2 Hz: no NaN amplitude ratio).
+
+    Parameters
+    ----------
+    scenario : bench.experiment.scenarios.Scenario
+        The scenario.
+    """
     if scenario.trajectory == "sine":
         if scenario.spec["freq"] <= 2.0:
             return scenario.duration
@@ -125,7 +137,15 @@ def quick_durations(scenario) -> float:
 
 
 def rig_effects(names=RIG_EFFECTS, overrides=None) -> dict:
-    """{effect: parameters} at the default sizes, with optional overrides."""
+    """{effect: parameters} at the default sizes, with optional overrides.
+
+    Parameters
+    ----------
+    names : tuple of str
+        Effect names (default RIG_EFFECTS).
+    overrides : dict or None
+        {effect: parameters} replacing the defaults.
+    """
     eff = {n: EFFECTS[n].defaults() for n in names}
     for n, params in (overrides or {}).items():
         eff[n] = dict(params)
@@ -133,12 +153,34 @@ def rig_effects(names=RIG_EFFECTS, overrides=None) -> dict:
 
 
 def table_slope_number(tv, tg, mass: float, Ts: float) -> float:
-    """Ts*S/m of the steepest segment of a table (observer-stability number)."""
+    """Ts*S/m of the steepest segment of a table (observer-stability number).
+
+    Parameters
+    ----------
+    tv : sequence of float
+        Table velocities, m/s.
+    tg : sequence of float
+        Table friction forces, N.
+    mass : float
+        Moving mass, kg.
+    Ts : float
+        Sampling period, s.
+    """
     return float(max(ctl.table_slope_numbers(tv, tg, mass, Ts)))
 
 
 def curve_table(P, tv, scale: float = 1.0) -> dict:
-    """A controller table sampling the plant's slip friction at breakpoints tv."""
+    """A controller table sampling the plant's slip friction at breakpoints tv.
+
+    Parameters
+    ----------
+    P : numpy.ndarray
+        Plant parameter vector whose slip friction is sampled.
+    tv : sequence of float
+        Breakpoint velocities, m/s.
+    scale : float
+        Factor on the sampled forces (0.75 for Fig. 4).
+    """
     tg = [scale * slip_force(float(v), 1 if v > 0 else -1, P) for v in tv]
     return {"table_v": [float(v) for v in tv], "table_f": [float(g) for g in tg]}
 
@@ -165,7 +207,19 @@ class Identification:
 
 
 def identify_rig(emu, levels=FRICTION_LEVELS, sweep_duration=None, t_max=6.0) -> Identification:
-    """Run the paper's identification on emulated open-loop data of ``emu``."""
+    """Run the paper's identification on emulated open-loop data of ``emu``.
+
+    Parameters
+    ----------
+    emu : bench.emulator.RigEmulator
+        The emulated rig.
+    levels : sequence of float
+        Constant valve commands (each with both signs).
+    sweep_duration : float or None
+        Length of the chirp run, s (None: the scenario's).
+    t_max : float
+        Longest constant-command run, s.
+    """
     from bench.benchmarks.identification_bench import constant_command_scenario, run_duration
     t0 = time.perf_counter()
     scs = load_scenarios()

@@ -58,8 +58,16 @@ SECTIONS = (
 )
 
 
-def fmt_value(v, q):
-    """A value with its unit, as the report prints it (settling 0: inside the band)."""
+def fmt_value(v, q) -> str:
+    """A value with its unit, as the report prints it (settling 0: inside the band).
+
+    Parameters
+    ----------
+    v : float, str or None
+        The value in the quantity's unit.
+    q : Quantity
+        The quantity.
+    """
     if v is None:
         return "-"
     if isinstance(v, str):
@@ -192,7 +200,7 @@ S = Quantity("settling", "s", "{:.3f}")
 MM = "{:.3f}"
 
 
-def claim_table():
+def claim_table() -> list:
     """The rows of the headline table, in order."""
     rows = [
         Claim("settling_p", "steps",
@@ -264,8 +272,14 @@ def claim_table():
 CLAIMS = claim_table()
 
 
-def claims(res):
-    """Rows {key, section, claim, paper, nominal, rig, values} of the headline table."""
+def claims(res) -> list:
+    """Rows {key, section, claim, paper, nominal, rig, values} of the headline table.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    """
     out = []
     for c in CLAIMS:
         out.append({"key": c.key, "section": c.section, "claim": c.claim, "paper": c.paper,
@@ -283,9 +297,15 @@ def _jsonable(v):
     return v
 
 
-def claims_json(res):
+def claims_json(res) -> list:
     """The headline table for results.json: values with units (non-finite -> null,
-    with the reason in ``note``)."""
+    with the reason in ``note``).
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    """
     out = []
     for c in CLAIMS:
         row = {"key": c.key, "section": c.section, "claim": c.claim, "paper": c.paper,
@@ -313,6 +333,7 @@ class Sentence:
     choose: Callable = None              # facts -> template key (None: "default")
 
     def render(self, res):
+        """The sentences of this finding for a result (one per fact set)."""
         out = []
         for f in self.facts(res):
             key = self.choose(f) if self.choose else "default"
@@ -737,6 +758,12 @@ SENTENCES = (SETTLING_P, SETTLING_PROPOSED, TUNING, SEEDS, STIFF, PATH, BANDWIDT
              LINEAR, FORCE, WAVES, TRAVEL, IDENT, SIM)
 
 
-def differences(res):
-    """[(section, sentence)] on where the reproduction differs from the paper, and why."""
+def differences(res) -> list:
+    """[(section, sentence)] on where the reproduction differs from the paper, and why.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    """
     return [(s.section, txt) for s in SENTENCES for txt in s.render(res)]

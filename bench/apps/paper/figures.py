@@ -58,8 +58,20 @@ def _pos_panel(ax, run, ref=True, nominal=None, title=None):
     ax.grid(True, lw=0.3)
 
 
-def write_figures(res, out, say=None, dpi=None):
-    """The PNGs of the report (2x resolution); returns [(file name, caption, section)]."""
+def write_figures(res, out, say=None, dpi=None) -> list:
+    """The PNGs of the report (2x resolution); returns [(file name, caption, section)].
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    out : pathlib.Path
+        Output folder.
+    say : callable or None
+        Progress function.
+    dpi : int or None
+        Resolution (None: DPI, DPI_QUICK for a quick result).
+    """
     plt = _plt()
     figs = []
     R, N, S = res.runs["rig"], res.runs["nominal"], res.runs["sim"]
@@ -258,8 +270,14 @@ def write_figures(res, out, say=None, dpi=None):
     return figs
 
 
-def true_plant(res):
-    """The rig column's plant vector (for the true friction curve)."""
+def true_plant(res) -> object:
+    """The rig column's plant vector (for the true friction curve).
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    """
     from bench.emulator import apply_effects
     P, _ = apply_effects(nominal_rig().plant_vector(), res.effects)
     return P

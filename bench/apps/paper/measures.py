@@ -36,8 +36,22 @@ WAVE_BAND = (100.0, 249.0)
 WAVE_DETECT = 4.0
 
 
-def vector_error(t, y, y_ref, freq, settle=0.0):
-    """|Y/R - 1| of the fundamentals at ``freq``: amplitude and phase error in one number."""
+def vector_error(t, y, y_ref, freq, settle=0.0) -> float:
+    """|Y/R - 1| of the fundamentals at ``freq``: amplitude and phase error in one number.
+
+    Parameters
+    ----------
+    t : array
+        Time, s.
+    y : array
+        Output.
+    y_ref : array
+        Reference.
+    freq : float
+        Frequency of the fundamental, Hz.
+    settle : float
+        Samples before this time are left out, s.
+    """
     _, ay, py = metrics.fit_fundamental(t, y, freq, settle)
     _, ar, pr = metrics.fit_fundamental(t, y_ref, freq, settle)
     if not ar > 0:
@@ -45,7 +59,7 @@ def vector_error(t, y, y_ref, freq, settle=0.0):
     return float(abs((ay / ar) * np.exp(1j * (py - pr)) - 1.0))
 
 
-def pressure_spectrum(signals, rate, nper=256, band=WAVE_BAND):
+def pressure_spectrum(signals, rate, nper=256, band=WAVE_BAND) -> tuple:
     """Combined spectrum of several pressure signals, for the line-wave peak.
 
     ``signals``: [(array, drive frequency Hz)].  Each gets a Welch PSD (Hann,
@@ -54,6 +68,17 @@ def pressure_spectrum(signals, rate, nper=256, band=WAVE_BAND):
     their aliases folded about the Nyquist frequency, are masked (when the
     harmonics are resolved), then the normalised spectra are averaged.
     Returns (f, S) over ``band`` (NaN where every spectrum was masked).
+
+    Parameters
+    ----------
+    signals : list of (array, float)
+        Pressure signals with their drive frequency, Hz.
+    rate : float
+        Sampling rate, Hz.
+    nper : int
+        Welch segment length, samples.
+    band : (float, float)
+        Frequency band, Hz.
     """
     from scipy.signal import welch
     acc, cnt, f_band = None, None, None
@@ -78,11 +103,21 @@ def pressure_spectrum(signals, rate, nper=256, band=WAVE_BAND):
         return f_band, np.where(cnt > 0, acc / cnt, np.nan)
 
 
-def spectrum_peak(f, S, window=30.0):
+def spectrum_peak(f, S, window=30.0) -> tuple:
     """(frequency Hz, prominence) of the most prominent local maximum of a combined
     spectrum: its value over the median within +-``window`` Hz (parabolic
     interpolation of the peak bin in log power).  A monotonic fall-off has no
-    prominent interior maximum."""
+    prominent interior maximum.
+
+    Parameters
+    ----------
+    f : array
+        Frequencies, Hz.
+    S : array
+        Combined spectrum (NaN where masked).
+    window : float
+        Half-width of the median window, Hz.
+    """
     best_i, best_r = -1, 0.0
     for i in range(len(S)):
         if not (np.isfinite(S[i]) and S[i] > 0):
@@ -106,8 +141,20 @@ def spectrum_peak(f, S, window=30.0):
     return fpk, best_r
 
 
-def band_rms(x, rate, f0, half_width=15.0):
-    """rms of x band-passed to f0 +- half_width (4th-order Butterworth, zero phase)."""
+def band_rms(x, rate, f0, half_width=15.0) -> float:
+    """rms of x band-passed to f0 +- half_width (4th-order Butterworth, zero phase).
+
+    Parameters
+    ----------
+    x : array
+        Signal.
+    rate : float
+        Sampling rate, Hz.
+    f0 : float
+        Band centre, Hz.
+    half_width : float
+        Half-width of the band, Hz.
+    """
     from scipy.signal import butter, sosfiltfilt
     lo, hi = f0 - half_width, min(f0 + half_width, 0.49 * rate)
     if not (0 < lo < hi) or len(x) < 30:
@@ -116,8 +163,18 @@ def band_rms(x, rate, f0, half_width=15.0):
     return float(np.std(sosfiltfilt(sos, np.asarray(x, float))[10:-10]))
 
 
-def run_metrics(rec, scenario, rate):
-    """Everything the report needs of one record: {name: value}."""
+def run_metrics(rec, scenario, rate) -> dict:
+    """Everything the report needs of one record: {name: value}.
+
+    Parameters
+    ----------
+    rec : numpy.ndarray
+        Closed-loop record (hydroservo.closed_loop.COLUMNS).
+    scenario : Scenario
+        The scenario it ran (with the duration it ran).
+    rate : float
+        Sampling rate, Hz.
+    """
     t = rec[:, COL["time"]]
     out = {}
     if scenario.trajectory == "force_sine":
@@ -148,9 +205,21 @@ def run_metrics(rec, scenario, rate):
     return {k: (float(v) if v is not None else None) for k, v in out.items()}
 
 
-def oscillates(rec, t_from, pp_min=2e-4, crossings=6):
+def oscillates(rec, t_from, pp_min=2e-4, crossings=6) -> bool:
     """Sustained oscillation of the position error after t_from: peak-to-peak
-    above ``pp_min`` and at least ``crossings`` zero crossings about its mean."""
+    above ``pp_min`` and at least ``crossings`` zero crossings about its mean.
+
+    Parameters
+    ----------
+    rec : numpy.ndarray
+        Closed-loop record.
+    t_from : float
+        Start of the window, s.
+    pp_min : float
+        Smallest peak-to-peak error, m.
+    crossings : int
+        Fewest zero crossings about the mean.
+    """
     t = rec[:, COL["time"]]
     e = rec[:, COL["x_true"]] - rec[:, COL["x_ref"]]
     w = e[t >= t_from]
@@ -160,19 +229,46 @@ def oscillates(rec, t_from, pp_min=2e-4, crossings=6):
     return bool(np.ptp(w) > pp_min and np.sum(np.diff(np.sign(d)) != 0) >= crossings)
 
 
-def settling(res, col, ctrl):
-    """Worst settling time of the two smooth-step scenarios."""
+def settling(res, col, ctrl) -> float:
+    """Worst settling time of the two smooth-step scenarios.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    col : str
+        Column: 'nominal' or 'rig'.
+    ctrl : str
+        'p' or 'proposed'.
+    """
     return max(res.m(col, f"step_{r}_{ctrl}", "settling_time") for r in ("0.15s", "0.11s"))
 
 
-def path_ratio(res, col):
+def path_ratio(res, col) -> float:
+    """Peak path error of the proposed controller over the P controller's.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    col : str
+        Column: 'nominal' or 'rig'.
+    """
     return res.m(col, "path_proposed", "peak_error") / res.m(col, "path_p", "peak_error")
 
 
-def waves(res, col):
+def waves(res, col) -> dict:
     """Line-wave peak of the force tests of a column, in the measured pressures
     (what the transducers give, with noise and quantisation) and in the true
-    chamber pressures: {"measured"|"true": {"hz", "ratio", "found"}, "rms_true": Pa}."""
+    chamber pressures: {"measured"|"true": {"hz", "ratio", "found"}, "rms_true": Pa}.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    col : str
+        Column: 'nominal' or 'rig'.
+    """
     out = {}
     runs = [res.runs[col][f"force_{fmt_freq(f)}"] for f in FORCE_FREQS]
     lsb = nominal_rig()["pressure_range"] / 2 ** int(nominal_rig()["adc_bits"])
@@ -191,13 +287,27 @@ def waves(res, col):
     return out
 
 
-def drive_frequency(run):
-    """Drive frequency of a force run (from its key)."""
+def drive_frequency(run) -> float:
+    """Drive frequency of a force run (from its key).
+
+    Parameters
+    ----------
+    run : Run
+        A force run of the catalogue.
+    """
     return float(run.item.key.split("_")[1][:-2])
 
 
-def wave(res, col):
-    """(peak frequency Hz or NaN, where: 'measured', 'true' or '') of a column."""
+def wave(res, col) -> tuple:
+    """(peak frequency Hz or NaN, where: 'measured', 'true' or '') of a column.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    col : str
+        Column: 'nominal' or 'rig'.
+    """
     w = res.waves[col]
     for kind in ("measured", "true"):
         if w[kind]["found"]:
@@ -205,13 +315,32 @@ def wave(res, col):
     return math.nan, ""
 
 
-def step_size(res, rise):
+def step_size(res, rise) -> float:
+    """The smallest |move| of a step scenario, m.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result (unused: the size is the scenario's).
+    rise : str
+        '0.15s' or '0.11s'.
+    """
     sc = load_scenarios()[f"step_rise_{rise}"]
     return min(abs(m[1]) for m in sc.spec["moves"])
 
 
-def rest_error(res, col, rise):
-    """Position error at the end of the hold after the first move of a step run (proposed)."""
+def rest_error(res, col, rise) -> float:
+    """Position error at the end of the hold after the first move of a step run (proposed).
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    col : str
+        Column: 'nominal' or 'rig'.
+    rise : str
+        '0.15s' or '0.11s'.
+    """
     sc = load_scenarios()[f"step_rise_{rise}"]
     rec = res.runs[col][f"step_{rise}_proposed"].record
     t = rec[:, COL["time"]]

@@ -91,8 +91,16 @@ def _gains(res):
     return txt + ("; ".join(items) or "no gain (not measured)") + ".</p>"
 
 
-def write_index(res, out):
-    """DIR/index.html: claims by section with their figures, identification, all runs."""
+def write_index(res, out) -> object:
+    """DIR/index.html: claims by section with their figures, identification, all runs.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    out : pathlib.Path
+        Output folder.
+    """
     out = Path(out)
     eff = "; ".join(f"{n} ({', '.join(f'{k}={v:g}' for k, v in p.items())})"
                     for n, p in res.effects.items()) or "none"

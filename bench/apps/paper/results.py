@@ -58,8 +58,18 @@ METRIC_COLUMNS = (
 )
 
 
-def run_row(col, key, run):
-    """One row of metrics.csv: identity columns, then the METRIC_COLUMNS values."""
+def run_row(col, key, run) -> dict:
+    """One row of metrics.csv: identity columns, then the METRIC_COLUMNS values.
+
+    Parameters
+    ----------
+    col : str
+        Column: 'nominal' or 'rig'.
+    key : str
+        Run key.
+    run : Run
+        The run.
+    """
     row = {"column": col, "run": key, "scenario": run.item.scenario,
            "controller": run.item.controller, "friction": run.item.friction,
            "figures": run.item.figures,
@@ -69,14 +79,28 @@ def run_row(col, key, run):
     return row
 
 
-def metrics_rows(res):
-    """All runs of a result, as metrics.csv rows."""
+def metrics_rows(res) -> list:
+    """All runs of a result, as metrics.csv rows.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    """
     return [run_row(col, key, run) for col in ("nominal", "rig", "sim")
             for key, run in res.runs.get(col, {}).items()]
 
 
-def write_metrics_csv(res, path):
-    """DIR/metrics.csv (written atomically); returns the path."""
+def write_metrics_csv(res, path) -> object:
+    """DIR/metrics.csv (written atomically); returns the path.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    path : pathlib.Path
+        The file.
+    """
     rows = metrics_rows(res)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
@@ -89,8 +113,14 @@ def write_metrics_csv(res, path):
     return path
 
 
-def results_dict(res):
-    """The content of results.json."""
+def results_dict(res) -> dict:
+    """The content of results.json.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    """
     idn = res.identification
     pc = res.p_context or {}
     gains = {"P_matched_kP": {"value": res.linear_gains.get("p"), "unit": "1/m",
@@ -141,8 +171,16 @@ def _clean(o):
     return o
 
 
-def write_results_json(res, path):
-    """DIR/results.json (non-finite numbers as null, written atomically); returns the path."""
+def write_results_json(res, path) -> object:
+    """DIR/results.json (non-finite numbers as null, written atomically); returns the path.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    path : pathlib.Path
+        The file.
+    """
     path = Path(path)
     atomic_write(path, json.dumps(_clean(results_dict(res)), indent=1) + "\n")
     return path

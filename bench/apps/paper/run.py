@@ -244,8 +244,14 @@ def _summary(m, force=False):
     return ", ".join(parts)
 
 
-def summary_lines(res):
-    """The command's stdout summary: the headline claims (paper | nominal | rig)."""
+def summary_lines(res) -> list:
+    """The command's stdout summary: the headline claims (paper | nominal | rig).
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    """
     lines = ["headline claims (paper | nominal model | emulated rig):"]
     for r in res.claims:
         lines.append(f"  {r['claim']}\n      {r['paper']} | {r['nominal']} | {r['rig']}")

@@ -15,7 +15,7 @@ __all__ = ["find_browser", "screenshot"]
 BROWSERS = ("chromium", "chromium-browser", "google-chrome")
 
 
-def find_browser():
+def find_browser() -> object:
     """The first headless-capable browser on PATH, or None."""
     for name in BROWSERS:
         path = shutil.which(name)
@@ -24,11 +24,24 @@ def find_browser():
     return None
 
 
-def screenshot(index, png, width=1300, height=4000, timeout=120.0):
+def screenshot(index, png, width=1300, height=4000, timeout=120.0) -> object:
     """Render ``index`` (an HTML file) into ``png``; returns the PNG path.
 
     Raises RuntimeError naming the browsers looked for when none is found,
     or with the browser's message when it fails.
+
+    Parameters
+    ----------
+    index : path
+        The HTML file.
+    png : path
+        The PNG to write.
+    width : int
+        Window width, px.
+    height : int
+        Window height, px.
+    timeout : float
+        Seconds before the browser is given up.
     """
     browser = find_browser()
     if browser is None:

@@ -26,8 +26,22 @@ SEEDS = tuple(range(11, 21))
 QUICK_SEEDS = tuple(range(11, 14))
 
 
-def run_item(emu, item, scenario, settings, duration):
-    """(record, seconds) of one catalogue item on the rig emulator ``emu``."""
+def run_item(emu, item, scenario, settings, duration) -> tuple:
+    """(record, seconds) of one catalogue item on the rig emulator ``emu``.
+
+    Parameters
+    ----------
+    emu : RigEmulator
+        The column's rig.
+    item : Item
+        The catalogue item.
+    scenario : Scenario
+        Its scenario.
+    settings : dict
+        Controller model and table overrides of the column.
+    duration : float or None
+        Run length, s (None: the scenario's).
+    """
     model = dict(settings)
     model.update(dict(item.settings))
     fr = item.friction
@@ -41,8 +55,18 @@ def run_item(emu, item, scenario, settings, duration):
     return rec, time.perf_counter() - t0
 
 
-def check_fmus(rig, scenario, say):
-    """One nominal scenario through the FMUs and in process: the largest difference."""
+def check_fmus(rig, scenario, say) -> dict:
+    """One nominal scenario through the FMUs and in process: the largest difference.
+
+    Parameters
+    ----------
+    rig : Rig
+        The rig.
+    scenario : Scenario
+        The scenario run both ways.
+    say : callable
+        A print-like progress function.
+    """
     from bench.fmi import master
     try:
         fmu_dir = master.ensure_fmus(None, names=FMU_CHECK_NAMES,
@@ -61,10 +85,22 @@ def check_fmus(rig, scenario, say):
         return {"scenario": scenario.name, "error": str(exc)}
 
 
-def tune_p(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01):
+def tune_p(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01) -> dict:
     """The paper's tuning of the P gain (section VIII.B): raise kP until the
     response to a small smooth step oscillates; per position along the stroke
-    the smallest oscillating gain (inf if none of ``gains`` does)."""
+    the smallest oscillating gain (inf if none of ``gains`` does).
+
+    Parameters
+    ----------
+    emu : RigEmulator
+        The rig.
+    gains : sequence of float
+        Scanned gains, 1/m, rising.
+    positions : sequence of float
+        Step start positions, m.
+    step : float
+        Step size, m.
+    """
     from bench.experiment.scenarios import Scenario
     s = emu.rig["stroke"]
     out = {}
@@ -81,17 +117,41 @@ def tune_p(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01):
     return out
 
 
-def paper_gain(ku, gains=TUNE_GAINS):
+def paper_gain(ku, gains=TUNE_GAINS) -> float | None:
     """The gain the paper's procedure keeps: the largest scanned kP below the
     smallest oscillating one over the positions (the paper: "the value that
-    works well at the cylinder ends was used for all cylinder positions")."""
+    works well at the cylinder ends was used for all cylinder positions").
+
+    Parameters
+    ----------
+    ku : dict
+        {position: smallest oscillating gain}.
+    gains : sequence of float
+        Scanned gains, 1/m.
+    """
     ku_min = min(ku.values())
     below = [g for g in gains if g < ku_min]
     return max(below) if below else None
 
 
-def step_settling(emu, scs, rate, controller="p", friction=None, model=None):
-    """Worst settling time (s) of the two smooth-step scenarios on ``emu``."""
+def step_settling(emu, scs, rate, controller="p", friction=None, model=None) -> float:
+    """Worst settling time (s) of the two smooth-step scenarios on ``emu``.
+
+    Parameters
+    ----------
+    emu : RigEmulator
+        The rig.
+    scs : dict
+        The scenarios by name.
+    rate : float
+        Sampling rate, Hz.
+    controller : str
+        Controller name.
+    friction : str or None
+        Friction estimate.
+    model : dict or None
+        Controller overrides.
+    """
     worst = 0.0
     for rise in ("0.15s", "0.11s"):
         sc = scs[f"step_rise_{rise}"]
@@ -100,11 +160,23 @@ def step_settling(emu, scs, rate, controller="p", friction=None, model=None):
     return worst
 
 
-def p_context(res, emus, scs, quick=False):
+def p_context(res, emus, scs, quick=False) -> dict:
     """Context of the settling claims: per column the P tuning scan, the gain
     the paper's procedure keeps and the P settling at it; on the rig the
     settling times over sensor-noise seeds (same identified controller),
-    also with a stiffer outer loop."""
+    also with a stiffer outer loop.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result.
+    emus : dict
+        {column: RigEmulator}.
+    scs : dict
+        The scenarios by name.
+    quick : bool
+        Fewer noise seeds.
+    """
     seeds = QUICK_SEEDS if quick else SEEDS
     out = {"ku": {}, "paper_kP": {}, "paper_settling": {}, "seeds": {}}
     for col in ("nominal", "rig"):
@@ -143,12 +215,27 @@ def p_context(res, emus, scs, quick=False):
     return out
 
 
-def attribution(rig, effects, scs, settings, quick, seed):
+def attribution(rig, effects, scs, settings, quick, seed) -> dict:
     """Each effect alone (with the sensors) on a few runs: {run key: {effect: metric}}.
 
     force_30hz: rms force error, N; sine_11.5hz_table: amplitude ratio;
     path_proposed: peak position error, m.  The controller's model is the
     rig column's (identified).
+
+    Parameters
+    ----------
+    rig : Rig
+        The rig.
+    effects : dict
+        The rig column's effects.
+    scs : dict
+        The scenarios by name.
+    settings : dict
+        The rig column's controller settings by friction estimate.
+    quick : bool
+        Reduced durations.
+    seed : int
+        Sensor-noise seed.
     """
     out = {"force_30hz": {}, "sine_11.5hz_table": {}, "path_proposed": {}}
     items = {it.key: it for it in catalogue()}
