@@ -49,13 +49,13 @@ def step_loop(exp):
 
     Returns the record as an array with the columns time, u, x, p1, p2 (for
     checking it against the other runners)."""
-    cols = ("time", "u", "x", "p1", "p2") + tuple(traj.OUTPUTS)
+    cols = ("time", "u", "x", "p1", "p2")
     bus = drivers.Bus(cols, exp.n)
     tr = core.CoreTrajectory(bus, exp.Pt)
     ctrl = core.CoreController(bus, exp.Pc, ref=tr.ref)
     plant = core.Rk4Plant(bus, exp.P, exp.Ts, exp.n_sub, exp.y0)
     drivers.gauss_seidel(bus, tr, ctrl, plant, *drivers.uniform_clock(exp.n, exp.Ts))
-    return bus.data(cols[:5])
+    return bus.data(cols)
 
 
 def step_loop_parts(exp):

@@ -30,7 +30,9 @@ class CoreTrajectory:
     Parameters
     ----------
     bus : bench.schemes.drivers.Bus
-        The work array (columns ``x_ref`` .. ``u_ref`` contiguous).
+        The work array (columns ``x_ref`` .. ``u_ref`` contiguous; without
+        them the references are kept in :attr:`ref` only, for a controller
+        that reads them there).
     Pt : array
         Trajectory parameter vector.
     """
@@ -39,13 +41,15 @@ class CoreTrajectory:
         self.bus = bus
         self.Pt = np.asarray(Pt, dtype=float)
         self.ref = np.zeros(traj.N_OUT)
-        self.i0 = bus.offset(traj.OUTPUTS)
+        self.recorded = all(n in bus.col for n in traj.OUTPUTS)
+        self.i0 = bus.offset(traj.OUTPUTS) if self.recorded else 0
         self.i1 = self.i0 + traj.N_OUT
 
     def sample(self, k: int, t: float) -> None:
-        """Evaluate the references at t into row k."""
+        """Evaluate the references at t (into row k when the bus records them)."""
         traj.evaluate(t, self.Pt, self.ref)
-        self.bus.work[k, self.i0:self.i1] = self.ref
+        if self.recorded:
+            self.bus.work[k, self.i0:self.i1] = self.ref
 
     def step(self, k: int, t: float, h: float) -> None:
         """Nothing to integrate: the references are a function of time."""
@@ -70,7 +74,7 @@ class CoreController:
         self.Pc = np.asarray(Pc, dtype=float)
         self.cs = ctl.new_state()
         self.ref = ref
-        self.r0 = bus.offset(traj.OUTPUTS)
+        self.r0 = bus.offset(traj.OUTPUTS) if ref is None else 0
         c = bus.col
         self.cx, self.cp1, self.cp2, self.cu = c["x"], c["p1"], c["p2"], c["u"]
         self.extra = [(c[name], slot) for name, slot in
@@ -83,8 +87,9 @@ class CoreController:
         ref = self.ref if self.ref is not None else row[self.r0:self.r0 + traj.N_OUT]
         cs = self.cs
         row[self.cu] = ctl.control(row[self.cx], row[self.cp1], row[self.cp2], ref, self.Pc, cs)
-        for j, slot in self.extra:
-            row[j] = cs[slot]
+        if self.extra:
+            for j, slot in self.extra:
+                row[j] = cs[slot]
 
     def initial(self, row: int) -> None:
         """The output before the first step: u = 0 (the FMUs' start value)."""

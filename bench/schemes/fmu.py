@@ -50,13 +50,13 @@ class FmuSource:
         self.bus = bus
         self.vr, self.nvr = unit.vr_array(outputs, ("output",))
         self.off = 8 * bus.offset(outputs)
+        self.addr0, self.stride = bus.base + self.off, bus.stride
         self.c = unit.c
         self.get, self.do_step = unit.get_real, unit.do_step
 
     def sample(self, k: int, t: float) -> None:
         """fmi2GetReal of the outputs into row k."""
-        bus = self.bus
-        s = self.get(self.c, self.vr, self.nvr, bus.base + k * bus.stride + self.off)
+        s = self.get(self.c, self.vr, self.nvr, self.addr0 + k * self.stride)
         if s:
             self.unit.fail(s, "fmi2GetReal", t)
 
@@ -87,13 +87,14 @@ class FmuController:
         self.co_vr, self.co_n = unit.vr_array(outputs, ("output",))
         self.o_in = 8 * bus.offset(inputs)
         self.o_out = 8 * bus.offset(outputs)
+        self.base, self.stride = bus.base, bus.stride
         self.c = unit.c
         self.set, self.get, self.do_step = unit.set_real, unit.get_real, unit.do_step
 
     def step(self, k: int, t: float, h: float) -> None:
         """Set the inputs of row k, doStep(t, h), read the outputs into row k."""
-        bus, c = self.bus, self.c
-        row = bus.base + k * bus.stride
+        c = self.c
+        row = self.base + k * self.stride
         s = self.set(c, self.ci_vr, self.ci_n, row + self.o_in)
         if s:
             self.unit.fail(s, "fmi2SetReal", t)
@@ -134,20 +135,20 @@ class FmuPlant:
         self.u_vr, _ = unit.vr_array([u], ("input",))
         self.off = 8 * bus.offset(outputs)
         self.o_u = 8 * bus.col["u"]
+        self.addr0, self.u0, self.stride = bus.base + self.off, bus.base + self.o_u, bus.stride
         self.c = unit.c
         self.get, self.set, self.do_step = unit.get_real, unit.set_real, unit.do_step
 
     def sample(self, k: int, t: float) -> None:
         """fmi2GetReal of the outputs into row k."""
-        bus = self.bus
-        s = self.get(self.c, self.vr, self.nvr, bus.base + k * bus.stride + self.off)
+        s = self.get(self.c, self.vr, self.nvr, self.addr0 + k * self.stride)
         if s:
             self.unit.fail(s, "fmi2GetReal", t)
 
     def step(self, k: int, t: float, h: float, row: int) -> None:
         """Set u from ``row``, fmi2DoStep(t, h)."""
-        bus, c = self.bus, self.c
-        s = self.set(c, self.u_vr, 1, bus.base + row * bus.stride + self.o_u)
+        c = self.c
+        s = self.set(c, self.u_vr, 1, self.u0 + row * self.stride)
         if s:
             self.unit.fail(s, "fmi2SetReal", t)
         s = self.do_step(c, t, h, 1)
