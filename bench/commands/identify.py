@@ -51,18 +51,20 @@ def run(args):
 
     from bench import identification as ident
     from bench.outputs import OutputSet, check_file
-    from bench.progress import note
+    from bench.progress import Progress, note
     from bench.recording import file_sha256
     from bench.traces import atomic_write, read_trace
 
     out = check_file(rig_path(args.out))
     rig = load_rig(args.rig)
     sweeps, constants = [], []
-    for path in args.traces:
-        note(f"identify: reading {path}", level=1)
-        tr = read_trace(path, supply_pressure=rig["ps"])
-        sig = ident.signals(tr, rig, name=str(path))
-        (constants if ident.constant_command(sig) is not None else sweeps).append(sig)
+    with Progress(total=len(args.traces), desc="identify: reading", unit="trace") as bar:
+        for path in args.traces:
+            note(f"identify: reading {path}", level=1)
+            tr = read_trace(path, supply_pressure=rig["ps"])
+            sig = ident.signals(tr, rig, name=str(path))
+            (constants if ident.constant_command(sig) is not None else sweeps).append(sig)
+            bar.update()
     kw = {}
     if args.filter_length is not None:
         if args.filter_length < 1:
