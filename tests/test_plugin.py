@@ -199,3 +199,22 @@ def test_scenario_file_runs_and_its_errors_name_file_line_and_key(tmp_path):
     assert f"{bad}:9: scenario my_sine: key 'duration' = 'long' must be a number" in proc.stderr
     proc = _bench("run", "other", "--scenario-file", good, "--in-process", "--no-plot")
     assert proc.returncode == 2 and "no scenario 'other'" in proc.stderr and "my_sine" in proc.stderr
+
+
+def test_check_perf_and_ssp_take_plug_in_fmus(pi_fmu, fmu_dir, tmp_path):
+    """The bench's own plant through --plant-fmu passes the reference check (it follows
+    the contract); the template PI runs in perf and is packed into an SSP that
+    fmpy.simulate_ssp runs with the parameters applied."""
+    proc = _bench("check", "--only", "force_sine_20hz", "--plant-fmu", fmu_dir / "HydraulicPlant.fmu")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "plug-in plant" in proc.stdout and "0 of 1 reference(s) failed" in proc.stdout
+    proc = _bench("perf", "--repeats", "1", "--duration", "0.5", "--controller-fmu", pi_fmu)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "FMI loop (3 FMUs through fmpy)" in proc.stdout
+    from bench.interop import cosim, ssp
+    path, exp = ssp.write_ssp("position_sine_2hz", tmp_path / "pi.ssp", duration=1.0,
+                              fmus={"controller": pi_fmu})
+    import zipfile
+    assert "resources/PIController.fmu" in zipfile.ZipFile(path).namelist()
+    res = cosim.run_fmpy_ssp(path, exp)
+    assert np.max(np.abs(res["x"] - res["x_ref"])[res["time"] >= 0.5]) < 0.01
