@@ -27,15 +27,15 @@ def _list(directory, only):
     import json
     import time
 
-    from bench.verify import reference as R
-    known = R.cases()
-    stored = R.stored_references(directory)
+    from bench.verify import reference as refmod
+    known = refmod.cases()
+    stored = refmod.stored_references(directory)
     names = only or list(dict.fromkeys(list(known) + stored))
     print(f"references in {directory}:")
     print(f"{'name':26s} {'age':>8s} {'size':>9s} {'rows':>6s} {'predictable':>12s}  max|dx| vs RK4 / max|dp|")
     now = time.time()
     for name in names:
-        p = R._paths(name, directory)
+        p = refmod.paths(name, directory)
         if not p["csv"].exists():
             print(f"{name:26s} {'missing':>8s}" + ("" if name in known else "  (not a known case)"))
             continue
@@ -62,20 +62,20 @@ def run(args):
     import json
     from pathlib import Path
 
-    from bench.verify import reference as R
+    from bench.verify import reference as refmod
 
-    directory = Path(args.dir) if args.dir else R.REFERENCE_DIR
+    directory = Path(args.dir) if args.dir else refmod.REFERENCE_DIR
     if not args.regenerate:
         return _list(directory, args.only)
-    names = args.only or list(R.cases())
+    names = args.only or list(refmod.cases())
     for n in names:
-        R.get_case(n)  # unknown names fail before any work
+        refmod.get_case(n)  # unknown names fail before any work
     from tqdm import tqdm
     for i, name in enumerate(names, 1):
-        case = R.get_case(name)
+        case = refmod.get_case(name)
         n = case.scenario.n_samples(1.0 / 500.0)
         bar = tqdm(total=n, desc=f"[{i}/{len(names)}] {name}", unit="sample", leave=False)
-        paths, summary = R.generate(name, directory, progress=lambda k: bar.update(1))
+        paths, summary = refmod.generate(name, directory, progress=lambda k, bar=bar: bar.update(1))
         bar.close()
         msg = f"[{i}/{len(names)}] {name}: {summary['wall_s']:.1f} s, {summary['nfev']} rhs calls"
         d = summary.get("rk4_max_abs_diff")
