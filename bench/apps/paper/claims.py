@@ -27,6 +27,7 @@ from bench.emulator import Sensors
 
 from .catalogue import FORCE_FREQS, FRICTION_LEVELS, POSITION_FREQS, TABLE_SLOPE_LIMIT, fmt_freq
 from .measures import SETTLE_BAND, WAVE_BAND, WAVE_DETECT, path_ratio, rest_error, settling, step_size
+from .studies import TUNE_POSITIONS
 
 __all__ = ["PAPER", "UNITS", "Quantity", "Claim", "Sentence", "claim_table", "CLAIMS", "SENTENCES",
            "fmt_value", "claims", "differences", "claims_json", "SECTIONS"]
@@ -107,6 +108,7 @@ class Claim:
         if vals is None:
             return "-"
         txt = {q.name: fmt_value(vals.get(q.name), q) for q in self.quantities}
+        txt.update({k: v for k, v in vals.items() if isinstance(v, str) and k not in txt})
         if self.cell:
             return self.cell.format(**txt)
         return " / ".join(txt[q.name] for q in self.quantities)
@@ -128,8 +130,7 @@ def _ku_cell(res, col):
     ku = _pc(res).get("ku", {}).get(col)
     if not ku:
         return None
-    return {"ku": ", ".join(f"{fmt_value(ku[x], Quantity('ku', '1/m', '{:g}'))} at {x:g} m"
-                            for x in sorted(ku))}
+    return {f"ku_{i}": ku[x] for i, x in enumerate(TUNE_POSITIONS)}
 
 
 def _paper_gain(res, col):
@@ -187,6 +188,8 @@ def _waves(res, col):
     out = {}
     for kind, lab in (("measured", "measured"), ("true", "true chambers")):
         k = w[kind]
+        out[f"{kind}_hz"] = k["hz"]
+        out[f"{kind}_prominence"] = k["ratio"]
         if k["found"]:
             out[kind] = f"{lab}: {k['hz']:.0f} Hz (prominence {k['ratio']:.1f})"
         elif math.isfinite(k["hz"]):
@@ -215,9 +218,11 @@ def claim_table() -> list:
         Claim("settling_proposed", "steps", "settling time, proposed controller (same steps and band)",
               "about 0.14 s", (S,), lambda r, c: _settle(r, c, "proposed")),
         Claim("p_tuning", "steps",
-              "P tuning: smallest kP at which a 1 cm step oscillates, along the stroke",
-              "oscillates first near the cylinder ends", (Quantity("ku", "1/m", "{}"),),
-              _ku_cell, cell="{ku}"),
+              "P tuning: smallest kP at which a 1 cm step oscillates, along the stroke (ku_i at "
+              "x = " + ", ".join(f"{x:g}" for x in TUNE_POSITIONS) + " m)",
+              "oscillates first near the cylinder ends",
+              tuple(Quantity(f"ku_{i}", "1/m", "{:g}") for i in range(len(TUNE_POSITIONS))),
+              _ku_cell, cell=", ".join(f"{{ku_{i}}} at {x:g} m" for i, x in enumerate(TUNE_POSITIONS))),
         Claim("settling_seeds", "steps",
               "settling time over sensor-noise realisations (P / proposed)", "-",
               tuple(Quantity(f"{c}_{k}", "s", "{:.3f}") for c in ("p", "proposed")
@@ -263,7 +268,9 @@ def claim_table() -> list:
                       f"pressure oscillation in force tracking (peak of the pressure spectra, "
                       f"{WAVE_BAND[0]:g}-{WAVE_BAND[1]:g} Hz, drive harmonics masked; found if "
                       f"prominence >= {WAVE_DETECT:g} and >= 1 converter step rms)",
-                      "about 195 Hz", (Quantity("measured", "", "{}"), Quantity("true", "", "{}")),
+                      "about 195 Hz",
+                      tuple(Quantity(f"{k}_{n}", u, "{:.0f}" if n == "hz" else "{:.1f}")
+                            for k in ("measured", "true") for n, u in (("hz", "Hz"), ("prominence", "1"))),
                       _waves, cell="{measured}; {true}"))
     return rows
 
@@ -313,7 +320,7 @@ def claims_json(res) -> list:
         for col in ("nominal", "rig"):
             vals = c.values(res, col)
             row[col] = (None if vals is None else
-                        {k: _jsonable(v) for k, v in vals.items()})
+                        {q.name: _jsonable(vals.get(q.name)) for q in c.quantities})
             row[f"{col}_text"] = c.render(res, col)
         out.append(row)
     return out
