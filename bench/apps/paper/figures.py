@@ -165,6 +165,7 @@ def write_figures(res, out, say=None, dpi=None) -> list:
         axes[1, j].set_ylabel("error, mm")
         axes[1, j].set_xlabel("time, s")
         axes[1, j].grid(True, lw=0.3)
+    axes[0, 0].legend(fontsize=10)
     axes[1, 0].legend(fontsize=10)
     add("fig11_13_friction_estimates.png", fig,
         "Figs. 11-13: proposed controller at 2 Hz on the emulated rig with no friction estimate, "
