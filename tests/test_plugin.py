@@ -213,8 +213,10 @@ def test_check_perf_and_ssp_take_plug_in_fmus(pi_fmu, fmu_dir, tmp_path):
     assert "FMI loop (3 FMUs through fmpy)" in proc.stdout
     from bench.interop import cosim, ssp
     path, exp = ssp.write_ssp("position_sine_2hz", tmp_path / "pi.ssp", duration=1.0,
-                              fmus={"controller": pi_fmu})
+                              fmus={"controller": pi_fmu}, extra={"controller": {"Ti": 0.1}})
     import zipfile
     assert "resources/PIController.fmu" in zipfile.ZipFile(path).namelist()
-    res = cosim.run_fmpy_ssp(path, exp)
+    names = {p.name: p.value for p in ssp.fmpy_parameter_set(path).parameters}
+    assert names["PIController.Ti"] == "0.1" and "PIController.kF" not in names
+    res = cosim.run_fmpy_ssp(path, exp, {"controller": pi_fmu})
     assert np.max(np.abs(res["x"] - res["x_ref"])[res["time"] >= 0.5]) < 0.01

@@ -62,13 +62,10 @@ def run(args):
     if controller not in CONTROLLER_FMU:
         raise BenchError(f"scenario {scenario.name}: unknown controller '{controller}'")
     overrides, extra = split_sets(parse_sets(args.sets), CONTROLLER_FMU[controller], fmus, maps)
-    if extra:
-        raise BenchError(f"--set of plug-in-only parameters ({extra}) is not written into SSP "
-                         f"files yet; set their start values in the FMU")
     path, exp = ssp.write_ssp(scenario, args.out, rig=args.rig, controller=args.controller,
                               friction=args.friction, duration=args.duration,
                               fmu_dir=args.fmu_dir, target=args.target, fmus=fmus, maps=maps,
-                              overrides=overrides)
+                              overrides=overrides, extra=extra)
     comps = ", ".join(c for c, _, _ in ssp.components(exp, fmus, maps))
     print(f"SSP: {path} ({comps}; {len(ssp.connections(exp, fmus, maps))} connections; "
           f"stop {(exp.n - 1) * exp.Ts:g} s, step {exp.Ts:g} s; written for a {args.target} master"
@@ -82,7 +79,7 @@ def run(args):
         ov = {k: v for k, v in exp.overrides.items() if not k.endswith("delay_comp")}
         base_exp = experiment(exp.scenario, exp.rig, exp.controller, exp.friction,
                               (exp.n - 1) * exp.Ts, ov)
-    gs = run_fmus(base_exp, fmu_dir=args.fmu_dir, fmus=fmus, maps=maps)
+    gs = run_fmus(base_exp, fmu_dir=args.fmu_dir, fmus=fmus, maps=maps, extra=extra)
     base = _tracking(gs, scenario, force)
     print(f"bench (Gauss-Seidel, fmpy): {_fmt(base)}")
     status = 0
@@ -107,7 +104,7 @@ def run(args):
         print(f"libcosim tracking: {_fmt(t)} ({t['max_error'] / base['max_error']:.2f}x the bench's max)")
         status = 0 if max(d_j.values()) <= 1e-9 else 1
     if args.fmpy:
-        res = cosim.run_fmpy_ssp(path, exp)
+        res = cosim.run_fmpy_ssp(path, exp, fmus)
         t = _tracking(res, scenario, force)
         print(f"fmpy.simulate_ssp tracking (parameters applied; connectors start at 0): {_fmt(t)}")
     return status

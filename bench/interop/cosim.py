@@ -21,7 +21,7 @@ from hydroservo.errors import BenchError
 
 from bench.experiment.experiment import CONTROLLER_IO, PLANT_OUTPUTS, Record, compare, initial_mode
 from bench.fmi.loop import TRAJ_OUTPUTS, FmuLoop
-from bench.interop.ssp import PARAMETER_SET, STEP_NS, _q, experiment_of
+from bench.interop.ssp import PARAMETER_SET, STEP_NS, _component_names, _q, experiment_of
 from bench.schemes import drivers
 
 __all__ = ["JACOBI_SCHEME", "CLOCKS", "step_times", "run_jacobi", "run_libcosim",
@@ -342,7 +342,7 @@ def tube_check(trace: dict, ref_trace: dict, name: str = "jacobi") -> list:
     return tube.compare_traces(ref_trace, trace, ("x", "v", "p1", "p2", "F", "u"))
 
 
-def run_fmpy_ssp(ssp, exp) -> dict:
+def run_fmpy_ssp(ssp, exp, fmus=None) -> dict:
     """Run an SSP file with ``fmpy.ssp.simulation.simulate_ssp``, its parameters applied.
 
     fmpy's SSP master is a Jacobi master too (every component stepped with
@@ -357,6 +357,9 @@ def run_fmpy_ssp(ssp, exp) -> dict:
         An SSP file written by :func:`bench.interop.ssp.write_ssp`.
     exp : Experiment
         The experiment it was written for (stop time, step).
+    fmus : dict, optional
+        The plug-in FMUs it was written with (their components are named
+        after the files).
 
     Returns
     -------
@@ -371,8 +374,10 @@ def run_fmpy_ssp(ssp, exp) -> dict:
     res = simulate_ssp(str(ssp), stop_time=stop, step_size=exp.Ts,
                        parameter_set=fmpy_parameter_set(ssp))
     out = {"time": np.asarray(res["time"]) + exp.Ts}
+    names = _component_names(exp, fmus)
+    plant_like = {names["HydraulicPlant"], names["Trajectory"]}
     for name in res.dtype.names[1:]:
         comp, _, var = name.partition(".")
-        if var not in out or comp in ("HydraulicPlant", "Trajectory"):
+        if var not in out or comp in plant_like:
             out[var] = np.asarray(res[name], dtype=float)
     return out

@@ -89,6 +89,14 @@ def _role_models(exp):
     return {"plant": "HydraulicPlant", "controller": exp.controller_fmu}
 
 
+def _component_names(exp, fmus):
+    """{model: component name}: the model's name, or a plug-in FMU's file stem."""
+    names = {m: m for m in ("Trajectory", exp.controller_fmu, "HydraulicPlant")}
+    for role, path in (fmus or {}).items():
+        names[_role_models(exp)[role]] = Path(path).stem
+    return names
+
+
 def _io(exp, fmus=None, maps=None):
     """(controller inputs, plant outputs, {model: FmuDescription}) of the
     experiment; plug-in FMUs checked against the variable contract."""
@@ -105,7 +113,7 @@ def _io(exp, fmus=None, maps=None):
     return ins, outs, descs
 
 
-def components(exp, fmus=None, maps=None) -> list:
+def components(exp, fmus=None, maps=None, extra=None) -> list:
     """[(component name, model, {parameter: value})] of the experiment, in the
     order the bench steps them (trajectory, controller, plant).
 
@@ -116,14 +124,21 @@ def components(exp, fmus=None, maps=None) -> list:
     fmus, maps : dict, optional
         Plug-in FMUs ``{"plant"|"controller": path}`` and their variable names;
         a plug-in FMU gets the experiment's parameters it declares.
+    extra : dict, optional
+        ``{"plant"|"controller": {parameter: value}}``: parameters only a
+        plug-in FMU declares (``--set``).
     """
-    out = [("Trajectory", "Trajectory", slots.trajectory_parameters(exp)),
-           (exp.controller_fmu, exp.controller_fmu, slots.controller_parameters(exp)),
-           ("HydraulicPlant", "HydraulicPlant", slots.plant_parameters(exp))]
+    comp = _component_names(exp, fmus)
+    out = [(comp["Trajectory"], "Trajectory", slots.trajectory_parameters(exp)),
+           (comp[exp.controller_fmu], exp.controller_fmu, slots.controller_parameters(exp)),
+           (comp["HydraulicPlant"], "HydraulicPlant", slots.plant_parameters(exp))]
     if fmus:
         descs = _io(exp, fmus, maps)[2]
         out = [(c, m, {k: v for k, v in p.items() if m not in descs or descs[m].has(k, ("parameter",))})
                for c, m, p in out]
+    roles = _role_models(exp)
+    for role, values in (extra or {}).items():
+        out = [(c, m, dict(p, **values) if m == roles[role] else p) for c, m, p in out]
     return out
 
 
@@ -140,6 +155,7 @@ def connections(exp, fmus=None, maps=None) -> list:
     """
     ctrl = exp.controller_fmu
     ins, _, descs = _io(exp, fmus, maps)
+    comp = _component_names(exp, fmus)
 
     def name(model, ours):
         return descs[model].rename.get(ours, ours) if model in descs else ours
@@ -147,8 +163,8 @@ def connections(exp, fmus=None, maps=None) -> list:
     out = []
     for n in ins:
         src = "HydraulicPlant" if n in PLANT_OUTPUTS else "Trajectory"
-        out.append((src, name(src, n), ctrl, name(ctrl, n)))
-    out.append((ctrl, name(ctrl, "u"), "HydraulicPlant", name("HydraulicPlant", "u")))
+        out.append((comp[src], name(src, n), comp[ctrl], name(ctrl, n)))
+    out.append((comp[ctrl], name(ctrl, "u"), comp["HydraulicPlant"], name("HydraulicPlant", "u")))
     return out
 
 
@@ -158,7 +174,7 @@ def _model_variables(fmu):
     return {v.name: v for v in md.modelVariables}
 
 
-def system_description(exp, fmus, name=None, plug_ins=None, maps=None) -> bytes:
+def system_description(exp, fmus, name=None, plug_ins=None, maps=None, extra=None) -> bytes:
     """The SystemStructure.ssd of the experiment (bytes).
 
     Parameters
@@ -169,8 +185,9 @@ def system_description(exp, fmus, name=None, plug_ins=None, maps=None) -> bytes:
         ``{model: FMU file}`` (read for the variables' types and units).
     name : str, optional
         System name (default: the scenario's).
-    plug_ins, maps : dict, optional
-        Plug-in FMUs ``{"plant"|"controller": path}`` and their variable names.
+    plug_ins, maps, extra : dict, optional
+        Plug-in FMUs ``{"plant"|"controller": path}``, their variable names and
+        their own parameters (see :func:`components`).
     """
     name = name or exp.scenario.name
     stop = (exp.n - 1) * exp.Ts
@@ -180,7 +197,7 @@ def system_description(exp, fmus, name=None, plug_ins=None, maps=None) -> bytes:
                                      f"friction estimate {exp.friction}, rig {exp.rig.source}"})
     elements = ET.SubElement(system, _q("ssd", "Elements"))
     conns = connections(exp, plug_ins, maps)
-    for comp, model, params in components(exp, plug_ins, maps):
+    for comp, model, params in components(exp, plug_ins, maps, extra):
         variables = _model_variables(fmus[model])
         el = ET.SubElement(elements, _q("ssd", "Component"), {
             "name": comp, "source": f"resources/{Path(fmus[model]).stem}.fmu",
@@ -234,7 +251,7 @@ def system_description(exp, fmus, name=None, plug_ins=None, maps=None) -> bytes:
 
 def write_ssp(scenario, out, rig=None, controller=None, friction=None, duration=None,
               fmu_dir=None, target: str = "gauss-seidel", fmus=None, maps=None,
-              overrides=None) -> tuple:
+              overrides=None, extra=None) -> tuple:
     """Write the SSP of a scenario (a name, Scenario or Experiment) to ``out``.
 
     Parameters
@@ -255,6 +272,8 @@ def write_ssp(scenario, out, rig=None, controller=None, friction=None, duration=
     fmus, maps : dict, optional
         Plug-in FMUs ``{"plant"|"controller": path}`` packed instead of the
         bench's, and their variable names (docs/INTERFACES.md).
+    extra : dict, optional
+        ``{"plant"|"controller": {parameter: value}}`` of plug-in FMUs.
 
     Returns
     -------
@@ -275,7 +294,7 @@ def write_ssp(scenario, out, rig=None, controller=None, friction=None, duration=
     own = tuple(m for m in models if m not in plug)
     d = ensure_fmus(fmu_dir, names=own, log=lambda *_: None)
     files = {m: plug[m] if m in plug else fmu_path(m, d) for m in models}
-    ssd = system_description(exp, files, plug_ins=fmus, maps=maps)
+    ssd = system_description(exp, files, plug_ins=fmus, maps=maps, extra=extra)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".part")
