@@ -135,6 +135,16 @@ def _restore_numpy_printing(old: dict | None) -> None:
         np.set_printoptions(**old)
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """Python warnings as one line each on stderr (none with -q; the location with -v)."""
+    from bench.progress import verbosity
+    if verbosity() < 0:
+        return
+    text = _NP_REPR.sub(r"\1", " ".join(str(message).split()))
+    where = f" ({category.__name__} at {filename}:{lineno})" if verbosity() > 0 else ""
+    print(f"warning: {text}{where}", file=sys.stderr, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command.
 
@@ -156,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     quiet = getattr(args, "quiet", False)
     set_verbosity(-1 if quiet is True else min(int(getattr(args, "verbose", 0) or 0), 3))
     printing = _set_numpy_printing()
+    import warnings
+    shown = warnings.showwarning
+    warnings.showwarning = _show_warning
     try:
         status = args._run(args)
     except BenchError as exc:
@@ -176,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         print("interrupted", file=sys.stderr)
         return 130
     finally:
+        warnings.showwarning = shown
         set_verbosity(0)
         _restore_numpy_printing(printing)
     return 0 if status is None else int(status)

@@ -106,7 +106,9 @@ def test_bad_rig_is_one_line_and_exit_2(tmp_path, rig_text, fragment):
     assert code == 2, err
     assert "Traceback" not in err
     lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], err
+    # Python warnings raised on the way are one line each ("warning: ..."); the error is one line
+    assert all(ln.startswith("warning: ") for ln in lines[:-1]), err
+    assert lines[-1].startswith("error: ") and fragment in lines[-1], err
     assert not (tmp_path / "o").exists()
 
 
@@ -139,14 +141,15 @@ def test_perf_reports_all_figures(fmu_dir, tmp_path):
 
 def test_fmu_error_is_one_line_and_exit_2(fmu_dir, tmp_path, monkeypatch, capsys):
     """A value the FMU rejects reaches the user as the FMU's own message."""
-    original = master.controller_parameters
+    from bench.experiment import slots
+    original = slots.controller_parameters
 
     def bad_gain(exp):
         values = original(exp)
         values["kF"] = float("inf")
         return values
 
-    monkeypatch.setattr(master, "controller_parameters", bad_gain)
+    monkeypatch.setattr(slots, "controller_parameters", bad_gain)
     assert main(["run", "position_sine_4hz", "--duration", "0.1", "--fmu-dir", str(fmu_dir),
                  "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -298,3 +301,20 @@ def test_bad_rig_files_are_one_line_errors(tmp_path, kind):
     assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), err
     assert fragment in lines[0] and (kind == "huge stroke" or str(rig) in lines[0]), err
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_warnings_are_one_line_each_and_quiet_with_q(tmp_path):
+    import contextlib
+    import io
+    import warnings
+
+    from bench.cli import _show_warning
+    from bench.progress import set_verbosity
+    buf = io.StringIO()
+    with contextlib.redirect_stderr(buf):
+        _show_warning(UserWarning(f"table at {np.float64(2.5)!r}\n flattened"), UserWarning, "f.py", 3)
+        set_verbosity(-1)
+        _show_warning(UserWarning("hidden"), UserWarning, "f.py", 3)
+        set_verbosity(0)
+    assert buf.getvalue() == "warning: table at 2.5 flattened\n"
+    assert warnings.showwarning is not _show_warning      # only while a command runs
