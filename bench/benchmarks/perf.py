@@ -4,7 +4,7 @@ Three ways to run the same 10 s position-tracking experiment (the 4 Hz sine
 of Fig. 16 extended to 10 s), each timed as the median of several repeats,
 after a first warm-up run so that just-in-time compilation is not counted:
 
-- ``fmi``: the three FMUs through fmpy (:mod:`bench.fmi.master`), loop only
+- ``fmi``: the three FMUs through fmpy (:mod:`bench.fmi.loop`), loop only
   (instantiation and initialisation excluded); also, in a separately
   instrumented run, the time inside each FMU's calls per step (doStep plus
   the set/get calls addressed to that FMU);

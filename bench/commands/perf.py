@@ -17,17 +17,18 @@ def add_arguments(p):
 def run(args):
     import json
 
-    from bench.fmi import master
-    from bench.benchmarks.perf import measure, report
     from hydroservo.errors import BenchError
     from hydroservo.rig import load_rig
+
+    from bench.benchmarks.perf import measure, report
+    from bench.fmi.freshness import ensure_fmus
 
     if args.repeats < 1:
         raise BenchError(f"--repeats {args.repeats} must be >= 1")
     from bench.experiment.options import plugin_fmus
     fmus, maps = plugin_fmus(args)
     rig = load_rig(args.rig)
-    fmu_dir = master.ensure_fmus(args.fmu_dir)
+    fmu_dir = ensure_fmus(args.fmu_dir)
     res = measure(repeats=args.repeats, rig=rig, fmu_dir=fmu_dir, duration=args.duration,
                   fmus=fmus, maps=maps)
     for line in report(res):

@@ -174,7 +174,7 @@ def _real_samples(obs, slave, vr, count):
 
 
 def libcosim_record(ssp, exp) -> Record:
-    """A :class:`bench.fmi.master.Record` (the layout of :func:`run_jacobi`) from a
+    """A :class:`bench.experiment.experiment.Record` (the layout of :func:`run_jacobi`) from a
     libcosim run of the SSP written for ``exp``.
 
     libcosim's observer samples every output after initialisation (step 0,
@@ -212,7 +212,7 @@ def libcosim_record(ssp, exp) -> Record:
 
 
 def ecos_record(ssp, exp) -> Record:
-    """A :class:`bench.fmi.master.Record` (the layout of :func:`run_jacobi`) from an
+    """A :class:`bench.experiment.experiment.Record` (the layout of :func:`run_jacobi`) from an
     Ecos (ecospy) run of the SSP written for ``exp``: init with the parameter
     set :data:`PARAMETER_SET`, then n single steps, reading every output
     after each (the controller's outputs of the step at t_k go to row k).

@@ -54,7 +54,7 @@ def in_process_runner(case) -> dict:
 
 
 def fmu_runner(case, fmu_dir=None, **run_options) -> dict:
-    """Run a reference case through the FMUs with bench.fmi.master (fmpy).
+    """Run a reference case through the FMUs with bench.fmi.loop.run_fmus (fmpy).
 
     Parameters
     ----------
