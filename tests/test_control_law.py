@@ -308,42 +308,42 @@ def _col(rec, name):
 
 @pytest.mark.parametrize("freq", [20.0, 30.0])
 def test_force_tracking_at_30hz_without_sampling_error(rig, freq):
-    """Nominal model, 350 N force sine: the sampled law tracks within 2 % in
-    amplitude at 500 Hz and gives the same as at 5 kHz (no Ts dependence
+    """Nominal model, 350 N force sine: the default (sampled) law tracks within
+    2 % in amplitude at 500 Hz and gives the same as at 5 kHz (no Ts dependence
     above the valve limit); the continuous law, forward Euler in time,
-    overshoots by 7-11 % at 500 Hz (the old default) and only approaches
-    with 1/Ts."""
+    overshoots by 7-11 % at 500 Hz (the old default: 1.068 at 20 Hz, 1.108 at
+    30 Hz) and only approaches with 1/Ts."""
     from bench import metrics
-    ratios = {}
-    for rate in (500.0, 5000.0):
-        r = rig.with_values(rate=rate)
-        for samp in (controller.SAMPLED, CONTINUOUS):
-            rec, _ = _run(r, f"force_sine_{freq:g}hz", sampling=samp)
-            ratios[rate, samp] = metrics.amplitude_phase(rec[:, 0], _col(rec, "F"),
-                                                         _col(rec, "F_ref"), freq, 0.1)[0]
-    assert abs(ratios[500.0, controller.SAMPLED] - 1.0) < 0.02
-    assert abs(ratios[500.0, controller.SAMPLED] - ratios[5000.0, controller.SAMPLED]) < 0.01
-    assert ratios[500.0, CONTINUOUS] > 1.05
-    assert abs(ratios[5000.0, CONTINUOUS] - 1.0) < 0.02
+
+    def ratio(rate, **settings):
+        rec, _ = _run(rig.with_values(rate=rate), f"force_sine_{freq:g}hz", **settings)
+        return metrics.amplitude_phase(rec[:, 0], _col(rec, "F"), _col(rec, "F_ref"), freq, 0.1)[0]
+
+    default = {rate: ratio(rate) for rate in (500.0, 5000.0)}
+    assert abs(default[500.0] - 1.0) < 0.02, default
+    assert abs(default[500.0] - default[5000.0]) < 0.01, default
+    continuous = {rate: ratio(rate, sampling=CONTINUOUS) for rate in (500.0, 5000.0)}
+    assert continuous[500.0] > 1.05 and abs(continuous[5000.0] - 1.0) < 0.02, continuous
+
+
+def _spikes_and_force_error(rig, **settings):
+    rec, _ = _run(rig, "position_sine_8.5hz", friction="coulomb", **settings)
+    u = _col(rec, "u")
+    spikes = int(np.sum((np.abs(u[1:-1]) >= 0.99) & (np.abs(u[:-2]) < 0.5) & (np.abs(u[2:]) < 0.5)))
+    steady = rec[:, 0] >= 1.0 / 8.5
+    return spikes, np.max(np.abs(_col(rec, "F") - _col(rec, "F_d"))[steady])
 
 
 def test_no_single_sample_command_spikes_at_reversals(rig):
     """8.5 Hz sine with the Coulomb estimate (narrow linear zone, slope
     2e5 N s/m): the derivative form dg_hat/dv * a drives u to +-1 for single
-    samples at reversals; the sampled law's secant does not, and F stays
-    closer to F_d."""
-    out = {}
-    for samp in (controller.SAMPLED, CONTINUOUS):
-        rec, _ = _run(rig, "position_sine_8.5hz", friction="coulomb", sampling=samp)
-        u = _col(rec, "u")
-        spikes = int(np.sum((np.abs(u[1:-1]) >= 0.99) & (np.abs(u[:-2]) < 0.5)
-                            & (np.abs(u[2:]) < 0.5)))
-        steady = rec[:, 0] >= 1.0 / 8.5
-        dF = np.max(np.abs(_col(rec, "F") - _col(rec, "F_d"))[steady])
-        out[samp] = spikes, dF
-    assert out[controller.SAMPLED][0] == 0
-    assert out[CONTINUOUS][0] >= 3
-    assert out[controller.SAMPLED][1] < 0.6 * out[CONTINUOUS][1]
+    samples at reversals (continuous law, the old default: 5 in 2 s, |F - F_d|
+    up to 1.4 kN); the default law's secant does not, and F stays closer to F_d."""
+    spikes, dF = _spikes_and_force_error(rig)
+    assert spikes == 0
+    spikes0, dF0 = _spikes_and_force_error(rig, sampling=CONTINUOUS)
+    assert spikes0 >= 3
+    assert dF < 0.6 * dF0
 
 
 # --- friction tables: observer-stability limit (issue 14) ----------------------------
@@ -356,13 +356,14 @@ def test_default_table_respects_the_observer_limit(rig):
     np.testing.assert_array_equal(Pc[controller.G_F:controller.G_F + 8], controller.DEFAULT_TABLE_F)
 
 
-@pytest.mark.parametrize("sampling", [0, 1])
+@pytest.mark.parametrize("sampling", [None, 0])
 def test_default_table_does_not_hunt_at_rest(rig, sampling):
     """step_rise_0.15s with the default table on the nominal plant: in the hold
     after the first move the piston comes to rest inside the 2 % band (the old
     table, Ts*S/m = 1.6, kept it moving in 266-356 of 425 samples with |e| up
     to 0.72 mm)."""
-    rec, _ = _run(rig, "step_rise_0.15s", friction="table", sampling=sampling)
+    extra = {} if sampling is None else {"sampling": sampling}   # None: the defaults
+    rec, _ = _run(rig, "step_rise_0.15s", friction="table", **extra)
     t = rec[:, 0]
     hold = (t >= 0.35) & (t < 1.2 - 1e-9)
     moving = int(np.sum(_col(rec, "v")[hold] != 0.0))
