@@ -1,7 +1,17 @@
 """Proof of no change (issue 13): fingerprints of every loop's numbers, before and after.
 
+    python -m bench.benchmarks.no_change --against e0c1242 [--work /tmp/no_change]
     python -m bench.benchmarks.no_change --out AFTER.json [--quick]
     python -m bench.benchmarks.no_change --compare BEFORE.json AFTER.json
+
+``--against COMMIT`` does the whole proof: a ``git worktree`` of COMMIT, its
+FMUs built there by its own build_fmus.py / build_fmus3.py, the fingerprints
+of its code ("before"), then those of this checkout's refactored rooms
+(bench/experiment, fmi, schemes, verify, interop, metrics, benchmarks/perf,
+commands/check) laid over the same old tree, with the old physics core and
+the old FMUs ("after"), and the comparison.  Laying the new rooms over the old
+core isolates the refactor from changes of the physics made meanwhile (the
+controller law of issue 14).
 
 Computes, with whatever ``bench`` and ``hydroservo`` are importable (run it
 with ``PYTHONPATH=OLD_CHECKOUT:OLD_CHECKOUT/fmu_src`` for the old code), the
@@ -31,7 +41,7 @@ from dataclasses import replace
 
 import numpy as np
 
-__all__ = ["fingerprints", "compare", "main"]
+__all__ = ["fingerprints", "compare", "against", "main", "REFACTORED"]
 
 
 def _h(*arrays) -> str:
@@ -173,6 +183,75 @@ def compare(before: dict, after: dict) -> list:
     return lines
 
 
+#: The rooms of this checkout laid over the old tree for the "after" run.
+REFACTORED = ("bench/experiment", "bench/fmi", "bench/schemes", "bench/verify", "bench/interop",
+              "bench/metrics.py", "bench/benchmarks/perf.py", "bench/benchmarks/no_change.py",
+              "bench/commands/check.py")
+
+
+def against(commit: str, work, log=print) -> int:
+    """The whole before/after proof against ``commit`` (see the module docstring).
+
+    Parameters
+    ----------
+    commit : str
+        The old commit (e.g. ``e0c1242``).
+    work : path
+        Scratch directory (the worktree, the FMUs, the overlay, the JSON files).
+    log : callable
+        Progress and result lines.
+    """
+    import os
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    old, new = work / "old", work / "new"
+    env_old = dict(os.environ, PYTHONPATH=f"{old}{os.pathsep}{old / 'fmu_src'}")
+    if not (old / "bench").is_dir():
+        subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", str(old), commit],
+                       check=True)
+    fmus, fmus3 = old / "build" / "fmus", old / "build" / "fmus3"
+    if not (fmus / "NonlinearController.fmu").is_file():
+        log(f"building the FMUs of {commit} ...")
+        subprocess.run([sys.executable, "build_fmus.py", "--out", str(fmus)], cwd=old, env=env_old,
+                       check=True)
+    if not (fmus3 / "HydraulicPlantME.fmu").is_file() and (old / "build_fmus3.py").is_file():
+        subprocess.run([sys.executable, "build_fmus3.py", "--out", str(fmus3), "HydraulicPlantME"],
+                       cwd=old, env=env_old, check=True)
+    shutil.rmtree(new, ignore_errors=True)
+    shutil.copytree(old, new, symlinks=True, ignore=shutil.ignore_patterns(".git", "build"))
+    for rel in REFACTORED:  # the Python files only: data (scenarios, references) stay old
+        src = root / rel
+        files = sorted(src.rglob("*.py")) if src.is_dir() else [src]
+        for f in files:
+            if "__pycache__" in f.parts:
+                continue
+            dst = new / f.relative_to(root)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(f, dst)
+    env_new = dict(os.environ, PYTHONPATH=f"{new}{os.pathsep}{old / 'fmu_src'}")
+    args = ["--fmu-dir", str(fmus)]
+    if (fmus3 / "HydraulicPlantME.fmu").is_file():
+        args += ["--me-fmu", str(fmus3 / "HydraulicPlantME.fmu")]
+    script = "bench/benchmarks/no_change.py"
+    for tree, env, out in ((old, env_old, "before.json"), (new, env_new, "after.json")):
+        if not (tree / script).is_file():  # the old commit has no such script: run ours
+            shutil.copy2(root / script, tree / script)
+        subprocess.run([sys.executable, str(tree / script), *args, "--out", str(work / out)],
+                       cwd=work, env=env, check=True)
+    before, after = (json.load(open(work / f, encoding="utf-8")) for f in ("before.json", "after.json"))
+    lines = compare(before, after)
+    for line in lines:
+        log(line)
+    n_same = sum(line.endswith(": identical") for line in lines)
+    log(f"{n_same}/{len(lines)} identical ({commit} vs this checkout's rooms on {commit}'s core)")
+    return 0 if n_same == len(lines) else 1
+
+
 def main(argv=None) -> int:
     """Command line (see the module docstring)."""
     p = argparse.ArgumentParser(prog="python -m bench.benchmarks.no_change",
@@ -182,7 +261,11 @@ def main(argv=None) -> int:
     p.add_argument("--me-fmu", default=None)
     p.add_argument("--quick", action="store_true")
     p.add_argument("--compare", nargs=2, metavar=("BEFORE", "AFTER"))
+    p.add_argument("--against", metavar="COMMIT", help="the whole before/after proof")
+    p.add_argument("--work", default="/tmp/no_change", help="scratch directory of --against")
     a = p.parse_args(argv)
+    if a.against:
+        return against(a.against, a.work)
     if a.compare:
         before, after = (json.load(open(f, encoding="utf-8")) for f in a.compare)
         lines = compare(before, after)
