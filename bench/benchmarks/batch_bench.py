@@ -20,6 +20,8 @@ import statistics
 import sys
 import time
 
+__all__ = ["TARGET", "measure", "main"]
+
 TARGET = 1000.0
 
 
@@ -27,12 +29,11 @@ def measure(scenario_name="position_sine_4hz", batches=(64, 256), repeats=5, thr
             duration=None, n_sub=None):
     """{'rows': [...], ...}: throughput per batch size and of the scalar loop."""
     import numba
-
     from hydroservo import closed_loop
     from hydroservo.rig import nominal_rig
 
-    from bench.sweep.batch import make_batch
     from bench.experiment.scenarios import get_scenario
+    from bench.sweep.batch import make_batch
 
     if threads:
         numba.set_num_threads(int(threads))

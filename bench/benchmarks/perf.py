@@ -33,6 +33,9 @@ from bench.experiment.scenarios import get_scenario
 from bench.fmi.loop import FmuLoop
 from bench.schemes import core, drivers
 
+__all__ = ["PERF_SCENARIO", "PERF_DURATION", "perf_experiment", "step_loop", "step_loop_parts",
+           "call_floor", "measure", "report"]
+
 PERF_SCENARIO = "position_sine_4hz"
 PERF_DURATION = 10.0
 

@@ -5,10 +5,11 @@ HELP = "run a scenario through the FMUs and write its trace (CSV + JSON) and a f
 
 def add_arguments(p):
     from bench.experiment.options import add_plugin_arguments, add_scenario_arguments
+    from bench.experiment.scenarios import CONTROLLERS, FRICTION
     p.add_argument("scenario", help="scenario name (python -m bench list, or of --scenario-file)")
-    p.add_argument("--controller", choices=["nonlinear", "force", "p", "pd"], default=None,
+    p.add_argument("--controller", choices=list(CONTROLLERS), default=None,
                    help="controller (default: the scenario's)")
-    p.add_argument("--friction", choices=["none", "coulomb", "table"], default=None,
+    p.add_argument("--friction", choices=list(FRICTION), default=None,
                    help="friction estimate of the nonlinear law (default: the scenario's)")
     p.add_argument("--rig", default=None, help="rig TOML (default: the shipped nominal rig)")
     p.add_argument("--out", default="out", help="output directory (default: out/)")

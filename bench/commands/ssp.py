@@ -8,11 +8,12 @@ HELP = ("write a scenario's FMUs, connections and parameter values as an SSP 1.0
 
 def add_arguments(p):
     from bench.experiment.options import add_plugin_arguments, add_scenario_arguments
+    from bench.experiment.scenarios import CONTROLLERS, FRICTION
     p.add_argument("scenario", help="scenario name (python -m bench list, or of --scenario-file)")
     p.add_argument("--out", required=True, metavar="SYSTEM.ssp", help="the SSP file to write")
-    p.add_argument("--controller", choices=["nonlinear", "force", "p", "pd"], default=None,
+    p.add_argument("--controller", choices=list(CONTROLLERS), default=None,
                    help="controller (default: the scenario's)")
-    p.add_argument("--friction", choices=["none", "coulomb", "table"], default=None,
+    p.add_argument("--friction", choices=list(FRICTION), default=None,
                    help="friction estimate of the nonlinear law (default: the scenario's)")
     p.add_argument("--rig", default=None, help="rig TOML (default: the shipped nominal rig)")
     p.add_argument("--duration", type=float, default=None,
