@@ -630,8 +630,9 @@ def test_fmu_is_self_contained(fmus, tmp_path):
 
 
 # --- performance --------------------------------------------------------------------------------
-def test_loop_speed(open_fmu, capsys):
-    """The three-FMU loop (prepared ctypes arrays, as bench.fmi.master does)."""
+def test_raw_ctypes_loop_tracks(open_fmu, capsys):
+    """The three-FMU loop through raw ctypes calls (as bench.fmi.loop does) tracks its
+    reference; its speed is printed (the benchmark is `python -m bench perf`)."""
     traj = open_fmu("Trajectory").init()
     ctrl = open_fmu("NonlinearController").init()
     plant = open_fmu("HydraulicPlant").init()
@@ -663,8 +664,11 @@ def test_loop_speed(open_fmu, capsys):
         best = min(best, time.perf_counter() - t0)
     with capsys.disabled():
         print(f"\n  3-FMU loop: 10 s simulated in {best:.3f} s = {10 / best:.0f}x real time")
-    # >= 30x on an idle machine; the bound here leaves room for a loaded one
-    assert 10 / best > float(os.environ.get("HYDROSERVO_MIN_SPEEDUP", "10"))
+    # Speed is measured by `python -m bench perf`, not asserted here (issue 17): a timed
+    # assertion fails on a loaded machine.  What the raw-ctypes loop must do is close the
+    # loop: the default sine (0.1 m at 1 Hz, 0.63 m/s peak) exceeds the valve's 0.37 m/s, so
+    # the piston lags, but stays within 3 cm of x_ref; a miswired loop runs into a stop.
+    assert math.isfinite(buf[0]) and abs(buf[0] - rbuf[0]) < 0.03, (buf[0], rbuf[0])
 
 
 @pytest.mark.parametrize("model", MODELS)
