@@ -222,7 +222,7 @@ TARGETS = {
     "diagnose": Target("diagnose", lambda i, d: ["diagnose", i / "leaky.csv", "--out", d],
                        lambda w: w / "diag", check_diagnose, 6.0, 1.0),
     "paper": Target("paper", lambda i, d: ["paper", "--quick", "--no-fmu-check", "--out", d],
-                    lambda w: w / "paper", check_paper, 35.0, 4.0),
+                    lambda w: w / "paper", check_paper, 12.0, 1.0),
     "reference": Target("reference", lambda i, d: ["reference", "--regenerate", "--only", REF,
                                                    "--dir", d],
                         lambda w: w / "refs", check_reference, 4.0, 0.5),
@@ -234,10 +234,11 @@ def make_inputs(d: Path) -> Path:
     d.mkdir(parents=True, exist_ok=True)
     if (d / "done").exists():
         return d
-    for args in (["record", "open_loop_sweep", "--out", d],
-                 ["record", "check", "--effects", "leakage", "--seed", "2", "--out", d / "leaky"]):
-        code, out, err = run_bench(*args)
-        assert code == 0, err
+    from bench.cli import main
+    for args in (["record", "open_loop_sweep", "-q", "--out", d],
+                 ["record", "check", "--effects", "leakage", "--seed", "2", "-q", "--out", d / "leaky"]):
+        with contextlib.redirect_stdout(None):
+            assert main([str(a) for a in args]) == 0
     shutil.copy(d / "leaky" / "check.csv", d / "leaky.csv")
     from hydroservo.rig import nominal_rig
 
@@ -343,10 +344,8 @@ def test_kill_9_leaves_complete_sets_or_none(name, tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="bench paper writes its figures into --out before index.html, not as one "
-                          "set (bench/apps/paper is H4's; 14 of 20 kills lost it)", strict=False)
 def test_kill_9_paper(tmp_path_factory):
-    """The paper run is ~30 s even with --quick: one try in CI, in its write phase."""
+    """The paper run is 10-30 s even with --quick: one try in CI, in its write phase."""
     base = tmp_path_factory.getbasetemp() / "faults"
     t = TARGETS["paper"]
     inputs = make_inputs(base / "inputs")
