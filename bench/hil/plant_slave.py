@@ -183,6 +183,7 @@ class CorePlantModel:
         from hydroservo.parameters import EFFECTS_OFF
         self.params["dp_lam"] = EFFECTS_OFF["dp_lam"]
         self.params["p_floor"] = EFFECTS_OFF["p_floor"]
+        self.defaults = dict(self.params)
         self.plant = None
 
     def description(self, rate, host, port, heartbeat=None):
@@ -199,6 +200,8 @@ class CorePlantModel:
                                     int(round(rate)), host, port, heartbeat, [port])
 
     def instantiate(self, parameters):
+        # a new instance: the defaults, then this session's values (nothing of the last)
+        self.params = dict(self.defaults)
         self.params.update(parameters or {})
 
     def initialize(self, Ts, stop_time=None):
@@ -490,6 +493,7 @@ class DcpPlantSlave:
         self.proto.state = State.ALIVE
         self.proto.dcp_id = 0
         self.proto.clear()
+        self.proto.seq_in = 0
         self.master = None
         self.peers = set()
         self.u_hold = {}
