@@ -67,8 +67,8 @@ def _probe(d: Path) -> None:
             pass
 
 
-def check_dir(path: str | Path, what: str = "--out") -> Path:
-    """Make ``path`` a writable directory (created if missing) or raise OutputError.
+def check_dir(path: str | Path, what: str = "--out", create: bool = True) -> Path:
+    """Check that ``path`` is (or can become) a writable directory, or raise OutputError.
 
     Parameters
     ----------
@@ -76,6 +76,10 @@ def check_dir(path: str | Path, what: str = "--out") -> Path:
         The output directory.
     what : str
         How the message names the location (e.g. ``--out``).
+    create : bool
+        Make the directory now; otherwise only check that it could be made
+        (the nearest existing folder above it takes files), so that a
+        command refused later leaves nothing behind.
 
     Returns
     -------
@@ -86,15 +90,23 @@ def check_dir(path: str | Path, what: str = "--out") -> Path:
     if path.exists() and not path.is_dir():
         raise OutputError(f"{what} {path}: is a file, not a directory")
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        _probe(path)
+        if create:
+            path.mkdir(parents=True, exist_ok=True)
+            _probe(path)
+        else:
+            base = path
+            while not base.exists() and base != base.parent:
+                base = base.parent
+            if not base.is_dir():
+                raise OutputError(f"{what} {path}: {base} is a file, not a directory")
+            _probe(base)
     except OSError as exc:
         raise OutputError(f"{what} {path}: cannot write there ({describe_oserror(exc)})") from None
     return path
 
 
 def check_file(path: str | Path, what: str = "--out") -> Path:
-    """Check that the file ``path`` can be written (its folder is made if missing).
+    """Check that the file ``path`` can be written, creating nothing.
 
     Parameters
     ----------
@@ -111,7 +123,7 @@ def check_file(path: str | Path, what: str = "--out") -> Path:
     path = Path(path)
     if path.is_dir():
         raise OutputError(f"{what} {path}: is a directory, not a file")
-    check_dir(path.parent if str(path.parent) else Path("."), what=what)
+    check_dir(path.parent if str(path.parent) else Path("."), what=what, create=False)
     return path
 
 

@@ -214,3 +214,13 @@ def test_identify_out_directory_default_names(rig, tmp_path, capsys):
     assert main(["identify", str(p), "--out", str(out)]) == 0
     assert sorted(f.name for f in out.iterdir()) == ["identified.toml"]
     assert load_rig(out / "identified.toml")["stroke"] == rig["stroke"]
+
+
+def test_identify_refused_input_creates_no_output_folder(tmp_path, capsys):
+    from bench.cli import main
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,u,x\n0,0,0\n")
+    out = tmp_path / "new" / "deeper"
+    assert main(["identify", str(bad), "--out", str(out)]) == 2
+    assert "missing required column" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
