@@ -172,6 +172,25 @@ def test_cfg_clear_numbering_as_dcplib(tmp_path):
     assert ("STC_prepare", "12", "RSP_nack error=0x3007") in steps
 
 
+def test_dcplib_master_with_clear_against_the_lenient_scope(tmp_path):
+    """xmaster --clear (no CFG_scope after CFG_clear) against ``bench hil rig
+    --default-scope`` (the lenient switch DCPLib's xslave also has): the whole
+    state machine, every PDU ACKed, back in ALIVE, no sequence anomaly."""
+    s = SlaveProcess(tmp_path, "--default-scope", role="rig")
+    try:
+        out = _xmaster(s.sd, "--clear", seconds=1.0)
+        rep = s.reports(1)[-1]
+    finally:
+        s.close()
+    steps = _steps(out)
+    assert [w for w, _, _ in steps][:2] == ["STC_register", "CFG_time_res (before CFG_clear)"]
+    assert all(r == "RSP_ack" for _, _, r in steps), steps
+    assert "slave state now ALIVE (as expected)" in out
+    assert "DCPLib sequence anomalies 0, control gaps 0" in out
+    assert re.search(r"repeats 0, backwards 0, gaps 0", out)
+    assert rep["ended"] == "deregistered" and rep["nacks"] == 0 and rep["steps"] > 200
+
+
 def test_controller_runs_a_session_against_dcplib_slave(tmp_path):
     """``bench hil controller`` against DCPLib's slave, without --default-scope:
     every PDU ACKed, the whole run, back to ALIVE."""

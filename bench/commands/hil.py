@@ -49,6 +49,11 @@ def add_arguments(p):
     g.add_argument("--release", type=float, default=None,
                    help="seconds a session waits in ERROR_RESOLVED for STC_reset or "
                         "STC_deregister before the slave goes back to ALIVE (default 30)")
+    g.add_argument("--default-scope", action="store_true",
+                   help="lenient (like DCPLib xslave's switch): a data id without CFG_scope gets "
+                        "Initialization_Run_NonRealTime at STC_prepare instead of "
+                        "INCOMPLETE_CONFIG_SCOPE; for masters that send CFG_clear without "
+                        "CFG_scope after it")
     g.add_argument("--effects", default="",
                    help="rig: unmodelled effects of the emulator, as for `bench record --effects` "
                         "(e.g. valve_dynamics=fn=80,leakage; python -m bench record "
@@ -178,7 +183,8 @@ def run_plant(args):
                               watchdog=args.watchdog,
                            window=args.window if args.window is not None else DEFAULT_WINDOW,
                            faults=_faults(args), describe=args.describe, report_path=args.report,
-                           record_steps=args.record_steps)
+                           record_steps=args.record_steps,
+                           default_scope=args.default_scope)
     except OSError as exc:
         raise BenchError(f"hil: cannot bind {bind[0]}:{bind[1]} ({exc.strerror})") from None
     print(f"hil {args.role}: {args.scheduling}", file=sys.stderr, flush=True)

@@ -455,12 +455,15 @@ class DcpPlantSlave:
         Seconds without a fresh command before the fail-safe u = 0.
     window
         Fraction of Ts to wait for a step's command.
+    default_scope
+        Lenient: a data id without CFG_scope gets Initialization_Run at
+        STC_prepare (off: INCOMPLETE_CONFIG_SCOPE, as DCPLib).
     """
 
     def __init__(self, model, bind=("127.0.0.1", 0), rate=500.0, heartbeat=None,
                  release=DEFAULT_RELEASE, watchdog=0.05, window=DEFAULT_WINDOW, faults=None,
                  log=log_stderr, spin_ns=None, describe=None, report_path=None,
-                 record_steps=False):
+                 record_steps=False, default_scope=False):
         for name, value, lo in (("watchdog", watchdog, 0.0), ("release", release, 0.0)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > lo):
                 raise BenchError(f"hil: --{name} {value!r}: must be a positive number of seconds")
@@ -484,7 +487,7 @@ class DcpPlantSlave:
         self.log = log
         self.spin_ns = spin_ns
         self.reports = []
-        self.proto = dcp.SlaveProtocol(self.desc)
+        self.proto = dcp.SlaveProtocol(self.desc, default_scope)
         self.unattached = 0   # datagrams read while no master is registered
         self._reset_session()
 

@@ -193,10 +193,15 @@ class SlaveProtocol:
     ----------
     desc : SlaveDescription
         What the slave declares (uuid, variables, time resolution, ports).
+    default_scope : bool
+        Lenient, off by default (as xslave's ``--default-scope``): at
+        STC_prepare a configured data id without CFG_scope gets
+        Initialization_Run_NonRealTime instead of INCOMPLETE_CONFIG_SCOPE.
     """
 
-    def __init__(self, desc):
+    def __init__(self, desc, default_scope=False):
         self.desc = desc
+        self.default_scope = bool(default_scope)
         self.vars = desc.by_vr()
         self.state = State.ALIVE
         self.dcp_id = 0
@@ -374,6 +379,9 @@ class SlaveProtocol:
     def prepare_error(self):
         """(error, reason) of an incomplete configuration at STC_prepare, in DCPLib's order."""
         c = self.config
+        if self.default_scope:
+            for data_id in list(c.inputs) + list(c.outputs):
+                c.scopes.setdefault(data_id, Scope.Initialization_Run_NonRealTime)
         for pos, err in ((c.in_pos, Error.INCOMPLETE_CONFIG_GAP_INPUT_POS),
                          (c.out_pos, Error.INCOMPLETE_CONFIG_GAP_OUTPUT_POS)):
             for data_id, got in pos.items():
