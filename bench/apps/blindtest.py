@@ -105,26 +105,30 @@ def plan(per_effect=10, n_none=40, n_two=12, n_outside=12, per_weak=3, seed=0, g
     def seeds(n):
         return [int(v) for v in ss.spawn(1)[0].generate_state(max(n, 1))][:n]
 
-    if "single" in groups:
-        for c in classes:
-            for i, sd in enumerate(seeds(per_effect)):
+    # seeds are spawned for every group whether it runs or not: a subset of groups draws the same cases
+    for c in EFFECT_CLASSES:
+        sd_c = seeds(per_effect)
+        if "single" in groups and c in classes:
+            for i, sd in enumerate(sd_c):
                 jobs.append((f"single-{c}-{i:03d}", "single", [c], 1.0, sd))
+    sd_n = seeds(n_none)
     if "none" in groups:
-        for i, sd in enumerate(seeds(n_none)):
+        for i, sd in enumerate(sd_n):
             jobs.append((f"none-{i:03d}", "none", [], 1.0, sd))
-    if "two" in groups:
-        rng = np.random.default_rng(seed + 17)
-        for i, sd in enumerate(seeds(n_two)):
-            a, b = rng.choice(_PAIRABLE, 2, replace=False)
+    rng = np.random.default_rng(seed + 17)
+    for i, sd in enumerate(seeds(n_two)):
+        a, b = rng.choice(_PAIRABLE, 2, replace=False)
+        if "two" in groups:
             jobs.append((f"two-{a}+{b}-{i:03d}", "two", [str(a), str(b)], 1.0, sd))
-    if "outside" in groups:
-        for i, sd in enumerate(seeds(n_outside)):
-            e = OUTSIDE_EFFECTS[i % len(OUTSIDE_EFFECTS)]
+    for i, sd in enumerate(seeds(n_outside)):
+        e = OUTSIDE_EFFECTS[i % len(OUTSIDE_EFFECTS)]
+        if "outside" in groups:
             jobs.append((f"outside-{e}-{i:03d}", "outside", [e], 1.0, sd))
-    if "weak" in groups:
-        for c in classes:
-            for s in WEAK_STRENGTHS:
-                for i, sd in enumerate(seeds(per_weak)):
+    for c in EFFECT_CLASSES:
+        for s in WEAK_STRENGTHS:
+            sd_w = seeds(per_weak)
+            if "weak" in groups and c in classes:
+                for i, sd in enumerate(sd_w):
                     jobs.append((f"weak-{c}-{s:.2f}-{i:03d}", "weak", [c], s, sd))
     return jobs
 
@@ -406,6 +410,64 @@ def write_outputs(rows, summary, out):
     plt.close(fig)
 
 
+def write_markdown(summary, out, title="Blind test of the diagnosis", preface=""):
+    """RECORD.md: the campaign's tables as Markdown (groups, confusion, detection, calibration, parameters)."""
+    s = summary
+    L = [f"# {title}", "", preface, "",
+         f"{s['cases']} cases; {s['cpu_seconds_per_case']:.1f} s CPU per case (median), "
+         f"{s['seconds_per_case']:.1f} s wall with 2 workers on a shared 2-core machine.", "",
+         "## Per group", "", "| group | cases | right | rate | what counts as right |", "|---|---|---|---|---|"]
+    what = {"single": "the withheld class named", "none": "`none`",
+            "two": "both withheld effects named (`effects`)", "outside": "`unexplained`",
+            "weak": "the withheld class named (strength 0.25-0.75)"}
+    for g, v in s["groups"].items():
+        L.append(f"| {g} | {v['cases']} | {v['right']} | {v['rate']:.2f} | {what[g]} |")
+    L += ["", f"- macro top-1 over the nine single-effect classes: **{s['macro_top1_single']:.2f}**",
+          f"- false attribution on {s['none_cases']} no-effect rigs (a class named): "
+          f"**{s['false_attribution_none']:.3f}**"]
+    if "two_effect" in s:
+        L.append(f"- two effects: both named **{s['two_effect']['both_named']:.2f}**; the dominant one among the "
+                 f"withheld pair {s['two_effect']['dominant_among_truth']:.2f}")
+    if "outside" in s:
+        L.append(f"- effects outside the classes called `unexplained`: **{s['outside']['unexplained_rate']:.2f}** "
+                 f"({', '.join(f'{k}: {v}' for k, v in s['outside']['by_effect'].items())})")
+    if "parameters" in s:
+        L.append(f"- chosen model's recalibrated parameters within 5 % of the truth or flagged, on one-effect and "
+                 f"no-effect rigs: **{s['parameters']['all_ok']:.2f}** of {s['parameters']['cases']} cases (all "
+                 f"eleven parameters of a case)")
+    L += ["", "## Single effects and no-effect rigs: confusion", "",
+          "| withheld \\ named | " + " | ".join(s["labels"]) + " |", "|---" * (len(s["labels"]) + 1) + "|"]
+    for c, row in zip(CLASSES, s["confusion"]):
+        L.append(f"| {c} | " + " | ".join(str(v) if v else "." for v in row) + " |")
+    strengths = sorted({k for d in s["detection"].values() for k in d}, key=float)
+    L += ["", "## Weak effects: detection rate by strength", "",
+          "Strength scales each effect towards off (see bench/apps/blindtest.py); 1.00 is the single group.", "",
+          "| class | " + " | ".join(strengths) + " | smallest strength detected at >= 90 % |",
+          "|---" * (len(strengths) + 2) + "|"]
+    for c, d in s["detection"].items():
+        L.append(f"| {c} | " + " | ".join(f"{d[k]['rate']:.2f} ({d[k]['cases']})" if k in d else "-" for k in strengths)
+                 + f" | {s['smallest_strength_detected_90'].get(c) or 'not reached'} |")
+    cal = s["calibration"]
+    L += ["", "## Calibrated confidence: reliability", "",
+          f"Confidence is the raw score mapped by an isotonic regression per verdict kind (effect named, "
+          f"parameter_error, none, unexplained), fitted on this campaign; the table is cross-fitted "
+          f"({cal['folds']} folds: each case scored by the map fitted on the other fold). "
+          f"Expected calibration error **{cal['ece']:.3f}** (raw score: {cal['raw_ece']:.3f}).", "",
+          "| confidence | verdicts | mean confidence | fraction right |", "|---|---|---|---|"]
+    for t in cal["table"]:
+        L.append(f"| {t['bin']} | {t['n']} | {t['mean_confidence']:.2f} | {t['fraction_correct']:.2f} |")
+    if "parameters" in s:
+        L += ["", "## Chosen model's parameters against the truth (one-effect and no-effect rigs)", "",
+              "| parameter | within 5 % | flagged | within 5 % or flagged |", "|---|---|---|---|"]
+        for k, v in s["parameters"]["per_parameter"].items():
+            L.append(f"| {k} | {v['within_5pct']:.2f} | {v['flagged']:.2f} | {v['ok']:.2f} |")
+    if "two_effect" in s:
+        L += ["", "## Two-effect cases", "", "| case | withheld | named | verdict |", "|---|---|---|---|"]
+        for c in s["two_effect"]["cases"]:
+            L.append(f"| {c['case']} | {' + '.join(c['truth'])} | {' + '.join(c['named']) or '-'} | {c['predicted']} |")
+    (Path(out) / "RECORD.md").write_text("\n".join(L) + "\n", encoding="utf-8")
+
+
 def blindtest(per_effect=10, seed=0, out="out/blindtest", workers=2, classes=EFFECT_CLASSES, progress=True,
               groups=GROUPS, n_none=40, n_two=12, n_outside=12, per_weak=3, calibrate=False, keep=False):
     """Run (or resume) the campaign; returns the summary dict (and writes it into out)."""
@@ -442,6 +504,7 @@ def blindtest(per_effect=10, seed=0, out="out/blindtest", workers=2, classes=EFF
             bar.update(1)
     summary = summarise(rows)
     write_outputs(rows, summary, out)
+    write_markdown(summary, out)
     if calibrate:
         from bench.diagnosis.calibration import TABLE_FILE
         TABLE_FILE.write_text(json.dumps({"source": str(stream_path), "cases": len(rows),

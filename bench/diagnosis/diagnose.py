@@ -32,6 +32,8 @@ SECOND_SEARCH_EXCESS = 1.0
 REFINE_TOP = 2
 #: a candidate is tried as a second effect only if alone it improved the training cost by this share
 SECOND_ELIGIBLE = 0.02
+#: Coulomb levels moved in opposite directions by at least this share: a force offset (outside the candidates)
+FORCE_OFFSET_SHIFT = 0.25
 
 
 def set_jobs(jobs):
@@ -233,8 +235,9 @@ def diagnose(traces, rig=None, progress=None, jobs=None, second=True):
         rh = fitting.evaluate(held, rf)
         if rh[1] <= held_gap[name][1]:
             refined[k] = (rf, rh)
-        else:                                  # the screened point judged better: keep it
-            refined[k] = (sc, held_gap[name])
+        else:                                  # the screened point judged better: keep it (and rf's Jacobian)
+            rf.z = sc.z.copy()
+            refined[k] = (rf, held_gap[name])
         effect_gaps[k] = ex(refined[k][1][1])
     effect, raw_conf, ambiguous, notes, gains, param_gain = decision.decide(
         ex(g_nom), ex(g_rec), effect_gaps, dev, g_floor, u_hf)
@@ -293,6 +296,22 @@ def diagnose(traces, rig=None, progress=None, jobs=None, second=True):
             effect = "unexplained"
             raw_conf = float(np.clip(partial["leaves"], 0.0, 1.0))
             ambiguous = []
+    # a friction band shifted rather than scaled (one Coulomb level up, the other down) is the mark
+    # of a constant force on the piston or a pressure-transducer offset: no candidate has it
+    fc_nom = np.array([recal[C.RECAL_NAMES.index(n)].start for n in ("coulomb_pos", "coulomb_neg")])
+    fc_rec = np.array([recal_fit.values[C.RECAL_NAMES.index(n)] for n in ("coulomb_pos", "coulomb_neg")])
+    d_fc = fc_rec / np.maximum(fc_nom, 1e-9) - 1.0
+    force_offset = bool(d_fc[0] * d_fc[1] < 0 and np.min(np.abs(d_fc)) >= FORCE_OFFSET_SHIFT)
+    if force_offset:
+        shift = 0.5 * (fc_rec[0] - fc_nom[0] - (fc_rec[1] - fc_nom[1]))
+        notes.append(f"the recalibration shifts the friction band by {shift:+.0f} N (Coulomb levels "
+                     f"{100 * d_fc[0]:+.0f} % / {100 * d_fc[1]:+.0f} %): a constant force on the piston or a "
+                     f"pressure-transducer offset, which no candidate models")
+        if effect in ("none", "parameter_error"):
+            effect = "unexplained"
+            raw_conf = float(np.clip(np.min(np.abs(d_fc)) / (2 * FORCE_OFFSET_SHIFT), 0.0, 1.0))
+            ambiguous = []
+            partial = {"effect": "force_offset", "effects": [], "leaves": 1.0}
     confidence = calibration.calibrate(effect, raw_conf)
     say(f"verdict {effect} [{train.replays} sets replayed]")
 
