@@ -520,7 +520,8 @@ def test_effect_order_does_not_matter(rig):
 
 @pytest.mark.parametrize("name, duration", [("check", 3.0), ("excite", 2.0), ("step_rise_0.15s", 1.0)])
 def test_every_effect_on_integrator_accurate_and_stable(rig, name, duration):
-    every = {n: e.defaults() for n, e in EFFECTS.items()}
+    # the plant effects (the transducer offset of the outside effects is in the sensors, not the plant)
+    every = {n: e.defaults() for n, e in EFFECTS.items() if n != "pressure_offset"}
     emu = RigEmulator(rig, every, Sensors.ideal())
     assert emu.sensors.delay == 2
     assert emu.n_sub == substeps(emu.P, rig.Ts) > 2 * substeps(rig.plant_vector(), rig.Ts)
