@@ -20,8 +20,8 @@ import pytest
 
 from bench.hil import dcp
 from bench.hil.dcp import Error, PduType, State
-from bench.hil.realtime import Pacer, Timing, realtime_priority
 from bench.hil.plant_slave import InputChannel
+from bench.hil.realtime import Pacer, Timing, realtime_priority
 
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "build" / "fmus"
@@ -324,8 +324,8 @@ def slave(tmp_path_factory):
 
 
 def _run(slave, out=None, **kw):
-    from bench.hil.controller_master import run_hil
     from bench.experiment.scenarios import get_scenario
+    from bench.hil.controller_master import run_hil
     logs = []
     with realtime_priority(RT):
         rec, rep = run_hil(get_scenario(SCENARIO), slave.addr, out=out, log=logs.append, **kw)
@@ -357,8 +357,8 @@ def _misses(rep, plant):
 
 
 def _experiment(duration):
-    from bench.fmi.master import experiment
     from bench.experiment.scenarios import get_scenario
+    from bench.fmi.master import experiment
     return experiment(get_scenario(SCENARIO), duration=duration)
 
 
@@ -390,8 +390,8 @@ def test_loopback_run_matches_the_offline_cosimulation(slave, tmp_path):
     fact to 1e-9.  A late sample is a one-sample delay, so the run must have
     none: up to four runs for one; if none, the machine did not give real
     time and this is skipped with the figures (the test above still holds)."""
-    from bench.fmi.master import run_fmus
     from bench.experiment.scenarios import get_scenario
+    from bench.fmi.master import run_fmus
     from bench.verify.tube import compare_traces
     runs = [r for r in _RUNS if _misses(r[1], r[2]) == 0]
     tries = [_misses(r[1], r[2]) for r in _RUNS]
@@ -539,8 +539,9 @@ def test_vanishing_plant_ends_the_controller_run_cleanly(tmp_path):
 @NEEDS_FMUS
 def test_no_slave_is_a_clear_error():
     import socket
-    from bench.hil.controller_master import HilError, run_hil
+
     from bench.experiment.scenarios import get_scenario
+    from bench.hil.controller_master import HilError, run_hil
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     addr = s.getsockname()
