@@ -157,7 +157,7 @@ def test_fault_injector_is_seeded_and_counts():
 def test_input_channel_counts():
     ch = InputChannel()
     seqs = [0, 1, 1, 3, 2, 5, 4, 4, 6]  # dup 1, 2 after 3 (reordered), 4 after 5, dup 4
-    for k, s in enumerate(seqs):
+    for s in seqs:
         ch.accept(s, (float(s),), 0, current=s)
     r = ch.report()
     assert r["received"] == 9 and r["duplicates"] == 2 and r["reordered"] == 2
