@@ -60,7 +60,7 @@ def _figures(result, folder):
     # 1. measured vs model in physical units, worst held-out windows
     ww = worst_windows(result)
     win, nom, cho = _overlay_predictions(result, [w["window"] for w in ww])
-    fig, axes = plt.subplots(3, len(ww), figsize=(4.0 * len(ww), 7.0), squeeze=False)
+    fig, axes = plt.subplots(3, len(ww), figsize=(4.0 * len(ww), 7.0), squeeze=False, sharex="col")
     t = (np.arange(1, win.W + 1)) * win.Ts
     units = (("x", 0, 0, 1e3, "position (mm)"), ("p1", 1, 2, 1e-5, "p1 (bar)"), ("p2", 2, 3, 1e-5, "p2 (bar)"))
     for j, w in enumerate(ww):
@@ -74,6 +74,7 @@ def _figures(result, folder):
                 ax.set_ylabel(lab)
             if i == 0:
                 ax.set_title(f"t = {w['t_start']:.2f}-{w['t_end']:.2f} s ({100 * w['share_of_gap']:.0f} % of gap)")
+            ax.locator_params(nbins=4)
             if i == 2:
                 ax.set_xlabel(f"time in {Path(w['trace']).name} (s)")
     axes[0, 0].legend(loc="best")
@@ -109,9 +110,11 @@ def _figures(result, folder):
     f, sb = analysis.spectra(arr["r_before"], arr["Ts"])
     _, sa = analysis.spectra(arr["r_after"], arr["Ts"])
     for i, ax in enumerate(axes):
-        ax.semilogy(f, sb[:, i] + 1e-12, label="nominal model")
-        ax.semilogy(f, sa[:, i] + 1e-12, label=f"chosen model ({chosen})")
-        ax.set_ylabel(f"{sig[i]} residual")
+        # log10 on a linear axis: the same picture as semilogy without mathtext tick labels (0.5 s)
+        ax.plot(f, np.log10(sb[:, i] + 1e-12), label="nominal model")
+        ax.plot(f, np.log10(sa[:, i] + 1e-12), label=f"chosen model ({chosen})")
+        ax.set_ylabel(f"log10 power, {sig[i]}")
+        ax.locator_params(nbins=4)
         for lo, hi in analysis.BANDS[1:]:
             ax.axvline(lo, color="0.85", lw=0.6)
     axes[0].legend()
@@ -119,8 +122,8 @@ def _figures(result, folder):
     fig.subplots_adjust(left=0.12, right=0.97, top=0.96, bottom=0.09, hspace=0.1)  # fixed margins: tight_layout costs 0.2 s a figure
     fig.savefig(folder / "spectra.svg")
     plt.close(fig)
-    figs.append(("spectra.svg", "Power spectra of the held-out residuals (Hann window, mean over windows) "
-                 "before and after; vertical lines mark the bands of the gap table."))
+    figs.append(("spectra.svg", "Power spectra (log10) of the held-out residuals (Hann window, mean over "
+                 "windows) for the nominal and the chosen model; vertical lines mark the bands of the gap table."))
     # 4. regime map
     regimes = analysis.per_regime(arr["r_before"], arr["masks"])
     fig, ax = plt.subplots(figsize=(7, 3.4))
