@@ -100,7 +100,7 @@ def plot_record(record, path: str | Path, title: str | None = None) -> Path:
 
     Parameters
     ----------
-    record : bench.fmi.master.Record
+    record : bench.experiment.experiment.Record
         A run (columns by name, ``meta`` with scenario, controller, runner).
     path : str or Path
         The PNG; written atomically.

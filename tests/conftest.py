@@ -50,7 +50,7 @@ def pytest_sessionstart(session):
     the build runs in a child process, so no FMU is loaded here.)
     """
     try:
-        from bench.fmi.master import ensure_fmus
+        from bench.fmi.freshness import ensure_fmus
         ensure_fmus(log=lambda msg: print(f"\nconftest: {msg}"))
     except Exception as exc:  # the FMU tests then skip and say why
         print(f"\nconftest: could not build the FMUs ({exc})")

@@ -18,7 +18,7 @@ MODULES = [
     "bench.experiment", "bench.fmi", "bench.schemes", "bench.verify", "bench.interop",
     "bench.experiment.experiment", "bench.experiment.slots", "bench.experiment.scenarios",
 
-    "bench.fmi.master", "bench.fmi.unit", "bench.fmi.loop", "bench.fmi.freshness", "bench.fmi.contract",
+    "bench.fmi.unit", "bench.fmi.loop", "bench.fmi.freshness", "bench.fmi.contract",
     "bench.experiment.options",
     "bench.schemes.drivers", "bench.schemes.core", "bench.schemes.fmu", "bench.schemes.me",
     "bench.schemes.radau",

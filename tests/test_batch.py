@@ -96,14 +96,15 @@ def test_targets():
 
 def test_batch_within_the_tube_of_the_fmus(rig):
     """The batch's nominal and a changed-rig case lie in the reference tube of
-    the FMU co-simulation (bench.fmi.master + bench.verify.tube)."""
+    the FMU co-simulation (bench.fmi.loop + bench.verify.tube)."""
     try:
-        from bench.fmi import master
+        from bench.fmi.freshness import DEFAULT_FMU_DIR, stale_fmus
+        from bench.fmi.loop import run_fmus
         from bench.verify import tube
     except ImportError as exc:
-        pytest.skip(f"bench.fmi.master / bench.verify.tube not available yet ({exc})")
-    fmu_dir = Path(os.environ.get("BENCH_FMU_DIR", master.DEFAULT_FMU_DIR))
-    if master.stale_fmus(fmu_dir):
+        pytest.skip(f"bench.fmi.loop / bench.verify.tube not available yet ({exc})")
+    fmu_dir = Path(os.environ.get("BENCH_FMU_DIR", DEFAULT_FMU_DIR))
+    if stale_fmus(fmu_dir):
         pytest.skip(f"FMUs missing or stale in {fmu_dir}: run python build_fmus.py "
                     f"(or set BENCH_FMU_DIR)")
     sc = get_scenario("position_sine_4hz")
@@ -111,7 +112,7 @@ def test_batch_within_the_tube_of_the_fmus(rig):
     b = batch.make_batch(sc, [{}, {"plant.mass": 500.0, "model.mass": 500.0}], rig, duration=0.5)
     rec = b.run()
     for k, r in enumerate((rig, heavy)):
-        fmu = master.run_fmus(sc, r, duration=0.5, fmu_dir=fmu_dir)
+        fmu = run_fmus(sc, r, duration=0.5, fmu_dir=fmu_dir)
         ref = {c: fmu[c] for c in ("time", "x", "v", "p1", "p2", "u")}
         cand = {c: rec[k][:, batch.COL[c]] for c in ("time", "x", "v", "p1", "p2", "u")}
         for res in tube.compare_traces(ref, cand, ["x", "v", "p1", "p2", "u"]):

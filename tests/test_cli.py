@@ -11,7 +11,8 @@ from hydroservo.rig import nominal_rig
 
 from bench.cli import main
 from bench.experiment.scenarios import load_scenarios
-from bench.fmi import master
+from bench.fmi.freshness import DEFAULT_FMU_DIR, FMU_NAMES, _import_builder, stale_fmus
+from bench.fmi.loop import MASTER_SCHEME
 from bench.traces import REQUIRED, read_trace
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -22,14 +23,14 @@ def fmu_dir(tmp_path_factory):
     env = os.environ.get("BENCH_FMU_DIR")
     if env:
         return Path(env)
-    builder = master._import_builder()
+    builder = _import_builder()
     if builder is None:
         pytest.skip("build_fmus.py not present")
-    if not master.stale_fmus(master.DEFAULT_FMU_DIR, builder=builder):
-        return master.DEFAULT_FMU_DIR
+    if not stale_fmus(DEFAULT_FMU_DIR, builder=builder):
+        return DEFAULT_FMU_DIR
     out = tmp_path_factory.mktemp("fmus")
     r = subprocess.run([sys.executable, str(ROOT / "build_fmus.py"), "--out", str(out), "-q",
-                        *master.FMU_NAMES], cwd=ROOT, capture_output=True, text=True, timeout=600)
+                        *FMU_NAMES], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, f"build_fmus.py failed:\n{r.stdout}\n{r.stderr}"
     return out
 
@@ -68,7 +69,7 @@ def test_run_writes_trace_sidecar_and_figure(fmu_dir, tmp_path, capsys):
     meta = json.loads(side.read_text())
     assert meta["experiment"] == "position_sine_4hz" and meta["controller"] == "nonlinear"
     assert meta["rig"] == nominal_rig().source
-    assert meta["master"] == master.MASTER_SCHEME
+    assert meta["master"] == MASTER_SCHEME
     assert meta["rate"] == 500.0
     # the written trace is the FMU run (to the format's precision) and equals the in-process run
     assert main(["run", "position_sine_4hz", "--duration", "0.4", "--out", str(tmp_path / "ip"),
@@ -318,3 +319,15 @@ def test_warnings_are_one_line_each_and_quiet_with_q(tmp_path):
         set_verbosity(0)
     assert buf.getvalue() == "warning: table at 2.5 flattened\n"
     assert warnings.showwarning is not _show_warning      # only while a command runs
+
+
+def test_paper_effects_help_names_an_option_that_exists():
+    """`paper --effects` refers to `record --effects`, which exists (issue 15)."""
+    paper = subprocess.run([sys.executable, "-m", "bench", "paper", "--help"], cwd=ROOT,
+                           capture_output=True, text=True, timeout=120)
+    assert paper.returncode == 0
+    text = " ".join(paper.stdout.split())
+    assert "as for 'record --effects'" in text
+    record = subprocess.run([sys.executable, "-m", "bench", "record", "--help"], cwd=ROOT,
+                            capture_output=True, text=True, timeout=120)
+    assert "--effects" in record.stdout

@@ -414,8 +414,8 @@ def test_settings_table_gives_the_defaults(rig):
 def test_linear_controller_fmu_default_kP_is_the_core_default():
     """The LinearController FMU's kP start value is the core's default (was 20 vs 25)."""
     fmpy = pytest.importorskip("fmpy")
-    from bench.fmi import master
-    md = fmpy.read_model_description(str(master.fmu_path("LinearController")))
+    from bench.fmi.unit import fmu_path
+    md = fmpy.read_model_description(str(fmu_path("LinearController")))
     start = {v.name: v.start for v in md.modelVariables}
     assert float(start["kP"]) == controller.DEFAULTS["kP"]
 

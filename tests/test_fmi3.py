@@ -29,7 +29,15 @@ fmpy = pytest.importorskip("fmpy")
 from fmpy import read_model_description, simulate_fmu  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
-from bench.fmi import master as M  # noqa: E402
+from bench.experiment.experiment import experiment
+
+from bench.experiment.slots import plant_parameters
+
+from bench.fmi.freshness import FMU_NAMES, ensure_fmus
+
+from bench.fmi.loop import run_fmus
+
+from bench.fmi.unit import fmu_path
 from bench.verify import reference as R  # noqa: E402
 from bench.interop import ssp
 from bench.verify import tube  # noqa: E402
@@ -59,7 +67,7 @@ def fmus3(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def fmu_dir():
-    return M.ensure_fmus(names=M.FMU_NAMES + ("HydraulicRig",), log=lambda *_: None)
+    return ensure_fmus(names=FMU_NAMES + ("HydraulicRig",), log=lambda *_: None)
 
 
 def test_both_generations_validate_with_zero_problems(fmus3, fmu_dir):
@@ -67,8 +75,8 @@ def test_both_generations_validate_with_zero_problems(fmus3, fmu_dir):
         assert validate_fmu(str(path)) == [], m
         md = read_model_description(str(path))
         assert md.fmiVersion == "3.0"
-    for m in M.FMU_NAMES + ("HydraulicRig",):
-        assert validate_fmu(str(M.fmu_path(m, fmu_dir))) == [], m
+    for m in FMU_NAMES + ("HydraulicRig",):
+        assert validate_fmu(str(fmu_path(m, fmu_dir))) == [], m
 
 
 def v_u_is_discrete(md):
@@ -90,8 +98,8 @@ def test_model_description_of_the_me_plant(fmus3):
         "z_slip", "z_stop_lo", "z_stop_hi", "z_break_lo", "z_break_hi"]
     assert v_u_is_discrete(md)
     v = {x.name: x for x in md.modelVariables}
-    # the FMI 2.0 plant's parameter names (bench.fmi.master.plant_parameters applies)
-    for name in M.plant_parameters(M.experiment(ssp.experiment_of("force_sine_20hz").scenario)):
+    # the FMI 2.0 plant's parameter names (bench.experiment.slots.plant_parameters applies)
+    for name in plant_parameters(experiment(ssp.experiment_of("force_sine_20hz").scenario)):
         if name != "n_sub":
             assert v[name].causality == "parameter", name
     units = {u.name for u in md.unitDefinitions}
@@ -109,7 +117,7 @@ def test_cs3_equals_the_fmi2_plant_bit_for_bit(fmus3, fmu_dir):
     kw = dict(stop_time=(len(sig) - 1) * TS, output_interval=TS, input=sig,
               output=["x", "v", "p1", "p2", "F"])
     r3 = simulate_fmu(str(fmus3["HydraulicPlant3"]), **kw)
-    r2 = simulate_fmu(str(M.fmu_path("HydraulicPlant", fmu_dir)), **kw)
+    r2 = simulate_fmu(str(fmu_path("HydraulicPlant", fmu_dir)), **kw)
     assert len(r3) == len(r2)
     for k in ("x", "v", "p1", "p2", "F"):
         np.testing.assert_array_equal(r3[k], r2[k], err_msg=k)
@@ -189,7 +197,7 @@ def test_me_plant_in_the_closed_loop_stays_in_the_reference_tube(name, rtol, fmu
            if not r.passed]
     assert not bad, bad
     # and it agrees with the FMI 2.0 RK4 plant in the same (Gauss-Seidel) loop
-    d = ssp.relative_difference(rec, M.run_fmus(case.scenario, controller=case.controller,
+    d = ssp.relative_difference(rec, run_fmus(case.scenario, controller=case.controller,
                                                 fmu_dir=fmu_dir), ("x", "v", "p1", "p2", "F", "u"))
     assert max(d.values()) < (1e-5 if rtol <= 1e-9 else 2e-2), d
     # max |ME - reference| stays a small share of the tube half-width
@@ -324,7 +332,7 @@ def test_ecos_runs_the_fmi3_cs_plant_like_the_fmi2_plant(fmus3, fmu_dir):
         pytest.skip(f"ecospy cannot be loaded (Debian libtbb12: .ci/install-tools.sh): {exc}")
     ss = EcosSimulationStructure()
     ss.add_model("p3", str(fmus3["HydraulicPlant3"]))
-    ss.add_model("p2", str(M.fmu_path("HydraulicPlant", fmu_dir)))
+    ss.add_model("p2", str(fmu_path("HydraulicPlant", fmu_dir)))
     ss.add_parameter_set("p", {"p3::u": 0.03, "p2::u": 0.03, "p3::x0": 0.3, "p2::x0": 0.3})
     sim = EcosSimulation(structure=ss, step_size=TS)
     rows = []

@@ -394,12 +394,14 @@ def test_fmusim_me_cvode_replays_the_reference_inside_its_tube(fmus, name, tmp_p
     _debian_python()
     import numpy as np
 
-    from bench.fmi import master as M
+    from bench.experiment.experiment import experiment
+
+    from bench.experiment.slots import plant_parameters
     from bench.verify import reference as R
     from bench.verify import tube
     case = R.get_case(name)
     ref = R.load_reference(name)
-    params = M.plant_parameters(M.experiment(case.scenario))
+    params = plant_parameters(experiment(case.scenario))
     with open(tmp_path / "u.csv", "w") as f:
         f.write("time,u\n")
         for t, u in zip(ref.time, ref.data["u"]):

@@ -12,15 +12,16 @@ import math
 import numpy as np
 import pytest
 
-from bench.fmi import master as M
+from bench.fmi.freshness import ensure_fmus
 
+from bench.fmi.unit import FmuUnit, fmu_path
 TS = 0.002
 MODELS = ("HydraulicPlant", "HydraulicRig", "NonlinearController", "LinearController", "Trajectory")
 
 
 @pytest.fixture(scope="module")
 def fmu_dir():
-    return M.ensure_fmus(names=MODELS, log=lambda *_: None)
+    return ensure_fmus(names=MODELS, log=lambda *_: None)
 
 
 _count = [0]
@@ -28,7 +29,7 @@ _count = [0]
 
 def _unit(fmu_dir, model, params=None):
     _count[0] += 1
-    u = M.FmuUnit(model, M.fmu_path(model, fmu_dir), instance_name=f"{model}_state_{_count[0]}")
+    u = FmuUnit(model, fmu_path(model, fmu_dir), instance_name=f"{model}_state_{_count[0]}")
     u.setup(10.0)
     if params:
         u.set_parameters(params)
@@ -171,7 +172,7 @@ def test_plant_state_into_an_instance_not_yet_initialised(fmu_dir):
     finally:
         a.close()
     _count[0] += 1
-    b = M.FmuUnit("HydraulicPlant", M.fmu_path("HydraulicPlant", fmu_dir),
+    b = FmuUnit("HydraulicPlant", fmu_path("HydraulicPlant", fmu_dir),
                   instance_name=f"HydraulicPlant_state_{_count[0]}")
     try:
         b.fmu.setFMUstate(b.fmu.deSerializeFMUstate(blob))

@@ -358,7 +358,7 @@ def _misses(rep, plant):
 
 def _experiment(duration):
     from bench.experiment.scenarios import get_scenario
-    from bench.fmi.master import experiment
+    from bench.experiment.experiment import experiment
     return experiment(get_scenario(SCENARIO), duration=duration)
 
 
@@ -386,12 +386,12 @@ def test_loopback_run_is_the_offline_cosimulation_with_its_misses(slave, tmp_pat
 @NEEDS_FMUS
 def test_loopback_run_matches_the_offline_cosimulation(slave, tmp_path):
     """5 s in real time with nothing lost and no sample late: the offline
-    co-simulation (bench.fmi.master.run_fmus) within the csv-compare tube, in
+    co-simulation (bench.fmi.loop.run_fmus) within the csv-compare tube, in
     fact to 1e-9.  A late sample is a one-sample delay, so the run must have
     none: up to four runs for one; if none, the machine did not give real
     time and this is skipped with the figures (the test above still holds)."""
     from bench.experiment.scenarios import get_scenario
-    from bench.fmi.master import run_fmus
+    from bench.fmi.loop import run_fmus
     from bench.verify.tube import compare_traces
     runs = [r for r in _RUNS if _misses(r[1], r[2]) == 0]
     tries = [_misses(r[1], r[2]) for r in _RUNS]

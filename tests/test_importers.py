@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.fmi import master as M
+from bench.fmi.freshness import ensure_fmus
+
+from bench.fmi.unit import FmuUnit, fmu_path
 from bench.interop import cosim, ssp
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,7 +56,7 @@ RIG_U = 0.03
 
 @pytest.fixture(scope="module")
 def fmu_dir():
-    return M.ensure_fmus(names=MODELS, log=lambda *_: None)
+    return ensure_fmus(names=MODELS, log=lambda *_: None)
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +67,7 @@ def exp():
 def _fmpy_alone(fmu_dir, model, params, inputs, n, clock):
     """One FMU alone through fmpy: outputs after initialisation and after each
     step (times and step sizes as the importer passes them)."""
-    u = M.FmuUnit(model, M.fmu_path(model, fmu_dir), instance_name=f"{model}_alone_{clock}")
+    u = FmuUnit(model, fmu_path(model, fmu_dir), instance_name=f"{model}_alone_{clock}")
     try:
         u.setup(None)
         u.set_parameters(params)
@@ -100,7 +102,7 @@ def test_libcosim_closed_loop_from_the_fmus(fmu_dir, exp):
     ex = CosimExecution.from_step_size(ssp.STEP_NS)
     idx, vrs = {}, {}
     for comp, model, params in ssp.components(exp):
-        path = str(M.fmu_path(model, fmu_dir))
+        path = str(fmu_path(model, fmu_dir))
         idx[comp] = ex.add_local_slave(CosimLocalSlave(path, comp))
         vrs[comp] = {v.name.decode(): (v.reference, v.type) for v in ex.slave_variables(idx[comp])}
         for name, val in params.items():
@@ -138,7 +140,7 @@ def test_libcosim_runs_the_rig_with_effects_like_fmpy(fmu_dir):
     n = 120
     log_output_level(CosimLogLevel.WARNING)
     ex = CosimExecution.from_step_size(ssp.STEP_NS)
-    i = ex.add_local_slave(CosimLocalSlave(str(M.fmu_path("HydraulicRig", fmu_dir)), "rig"))
+    i = ex.add_local_slave(CosimLocalSlave(str(fmu_path("HydraulicRig", fmu_dir)), "rig"))
     vrs = {v.name.decode(): (v.reference, v.type) for v in ex.slave_variables(i)}
     for name, val in {**RIG_ON, "u": RIG_U}.items():
         ref, typ = vrs[name]
@@ -169,7 +171,7 @@ def test_ecos_closed_loop_from_the_fmus(fmu_dir, exp):
     ss = EcosSimulationStructure()
     params = {}
     for comp, model, p in ssp.components(exp):
-        ss.add_model(comp, str(M.fmu_path(model, fmu_dir)))
+        ss.add_model(comp, str(fmu_path(model, fmu_dir)))
         params.update({f"{comp}::{k}": (v if isinstance(v, int) else float(v)) for k, v in p.items()})
     ss.add_parameter_set("bench", params)
     for a, ac, b, bc in ssp.connections(exp):
@@ -197,7 +199,7 @@ def test_ecos_runs_the_rig_with_effects_like_fmpy(fmu_dir):
 
     n = 120
     ss = EcosSimulationStructure()
-    ss.add_model("rig", str(M.fmu_path("HydraulicRig", fmu_dir)))
+    ss.add_model("rig", str(fmu_path("HydraulicRig", fmu_dir)))
     ss.add_parameter_set("p", {f"rig::{k}": v for k, v in {**RIG_ON, "u": RIG_U}.items()})
     sim = EcosSimulation(structure=ss, step_size=0.002)
     outs, ref_rows = _fmpy_alone(fmu_dir, "HydraulicRig", RIG_ON, {"u": RIG_U}, n, "ecos")
@@ -281,7 +283,7 @@ def test_fmutool_check(model, fmu_dir):
     exe = shutil.which("fmutool")
     if exe is None:
         pytest.skip("fmutool not installed (pip install fmu-manipulation-toolbox)")
-    proc = subprocess.run([exe, "-input", str(M.fmu_path(model, fmu_dir)), "-check"],
+    proc = subprocess.run([exe, "-input", str(fmu_path(model, fmu_dir)), "-check"],
                           capture_output=True, text=True, timeout=300)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out

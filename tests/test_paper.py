@@ -263,8 +263,8 @@ def test_fmu_check_agrees_with_in_process():
     from hydroservo.rig import nominal_rig
 
     from bench.experiment.scenarios import get_scenario
-    from bench.fmi import master
-    if master.stale_fmus(names=paper.FMU_CHECK_NAMES):
+    from bench.fmi.freshness import stale_fmus
+    if stale_fmus(names=paper.FMU_CHECK_NAMES):
         pytest.skip("FMUs not built or out of date (python build_fmus.py)")
     fc = paper.check_fmus(nominal_rig(), get_scenario("position_sine_2hz"), lambda *a, **k: None)
     assert "error" not in fc, fc

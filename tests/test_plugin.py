@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 from bench.experiment.experiment import experiment, run_in_process
-from bench.fmi import master
+from bench.experiment.slots import controller_parameters, plant_parameters, trajectory_parameters
+from bench.fmi.freshness import ensure_fmus
 from bench.fmi.loop import run_fmus
 from bench.schemes import core, drivers
 
@@ -38,7 +39,7 @@ def _builder():
 
 @pytest.fixture(scope="module")
 def fmu_dir():
-    return master.ensure_fmus(log=lambda *_: None)
+    return ensure_fmus(log=lambda *_: None)
 
 
 @pytest.fixture(scope="module")
@@ -147,11 +148,11 @@ def test_set_names_parameters_as_the_fmus_and_runs_the_same_numbers(fmu_dir):
     base = experiment("position_sine_6hz", duration=0.4)
     from hydroservo import controller as ctl
     assert exp.Pc[ctl.KF] == 200.0 and exp.Pc[ctl.KP] == 1.0e6
-    params = master.controller_parameters(exp)
+    params = controller_parameters(exp)
     assert params["kF"] == 200.0 and params["kp"] == 1.0e6
-    assert master.trajectory_parameters(exp)["amp"] == 0.02
-    assert master.plant_parameters(exp)["beta"] == 6.0e8
-    assert master.controller_parameters(exp)["beta"] == master.controller_parameters(base)["beta"]
+    assert trajectory_parameters(exp)["amp"] == 0.02
+    assert plant_parameters(exp)["beta"] == 6.0e8
+    assert controller_parameters(exp)["beta"] == controller_parameters(base)["beta"]
     a = run_fmus(exp, fmu_dir=fmu_dir)
     b = run_in_process(exp)
     for c in b.columns:
@@ -159,7 +160,7 @@ def test_set_names_parameters_as_the_fmus_and_runs_the_same_numbers(fmu_dir):
     assert not np.array_equal(b["u"], run_in_process(base)["u"])
     # a bare plant name changes the rig: the plant and the controller's model copy
     both = experiment("position_sine_6hz", duration=0.4, overrides={"beta": 6.0e8})
-    assert master.plant_parameters(both)["beta"] == master.controller_parameters(both)["beta"] == 6.0e8
+    assert plant_parameters(both)["beta"] == controller_parameters(both)["beta"] == 6.0e8
 
 
 def test_api_takes_scenario_names():

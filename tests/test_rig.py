@@ -12,11 +12,11 @@ from hydroservo.parameters import A1, A2, BETA, PLANT_INDEX, STROKE
 from hydroservo.plant import check_plant_parameters
 from hydroservo.rig import NOMINAL_RIG_FILE, RIG_LAYOUT, load_rig, nominal_rig
 
-SHARED_RIG = Path("/work/shared/rig/nominal.toml")
+SHARED_RIG = Path(__file__).resolve().parents[1].parent / "shared" / "rig" / "nominal.toml"
 NOMINAL_TEXT = NOMINAL_RIG_FILE.read_text(encoding="utf-8")
 
 
-@pytest.mark.skipif(not SHARED_RIG.exists(), reason="project reference rig not on this machine")
+@pytest.mark.skipif(not SHARED_RIG.parents[1].is_dir(), reason="../shared is not beside the checkout")
 def test_shipped_nominal_equals_reference_rig():
     data = tomllib.loads(SHARED_RIG.read_text(encoding="utf-8"))
     flat = {k: float(v) for section in data.values() for k, v in section.items()}

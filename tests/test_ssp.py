@@ -1,6 +1,6 @@
 """SSP export (bench/interop/ssp.py, python -m bench ssp) and the SSP run in libcosim and Ecos.
 
-The SSP of a scenario must hold exactly the parameter values bench.fmi.master
+The SSP of a scenario must hold exactly the parameter values bench.experiment.slots
 sets, in the subset fmpy, libcosim and Ecos accept; libcosim (libcosimpy)
 and Ecos (ecospy) run it in their Jacobi scheme, which the bench reproduces
 through fmpy (bench.interop.ssp.run_jacobi): the traces must agree within 1e-9
@@ -16,7 +16,11 @@ from xml.etree import ElementTree as ET
 import numpy as np
 import pytest
 
-from bench.fmi import master
+from bench.experiment.slots import controller_parameters, plant_parameters, trajectory_parameters
+
+from bench.fmi.freshness import ensure_fmus
+
+from bench.fmi.loop import run_fmus
 from bench.interop import ssp
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,7 +52,7 @@ needs_ecos = pytest.mark.skipif(
 
 @pytest.fixture(scope="module")
 def fmu_dir():
-    return master.ensure_fmus(log=lambda *_: None)
+    return ensure_fmus(log=lambda *_: None)
 
 
 @pytest.fixture(scope="module")
@@ -103,12 +107,12 @@ def test_archive_layout_and_subset(system):
 
 
 def test_parameter_values_are_the_masters(system):
-    """Exactly the values bench.fmi.master sets (same mapping functions), bit for bit."""
+    """Exactly the values bench.experiment.slots sets (same mapping functions), bit for bit."""
     path, exp = system
     root, _ = _ssd(path)
-    expected = {"Trajectory": master.trajectory_parameters(exp),
-                "NonlinearController": master.controller_parameters(exp),
-                "HydraulicPlant": master.plant_parameters(exp)}
+    expected = {"Trajectory": trajectory_parameters(exp),
+                "NonlinearController": controller_parameters(exp),
+                "HydraulicPlant": plant_parameters(exp)}
     for comp in root.iter(_ns("ssd:Component")):
         psets = comp.findall(".//" + _ns("ssv:ParameterSet"))
         assert len(psets) == 1 and psets[0].get("name") == ssp.PARAMETER_SET
@@ -137,7 +141,7 @@ def test_fmpy_reads_the_ssd_with_schema_validation(system):
 def test_jacobi_differs_from_gauss_seidel(system, fmu_dir):
     """The scheme matters: the extra sample of delay changes the force loop."""
     _, exp = system
-    d = ssp.relative_difference(ssp.run_jacobi(exp), master.run_fmus(exp), ("u", "F"))
+    d = ssp.relative_difference(ssp.run_jacobi(exp), run_fmus(exp), ("u", "F"))
     assert d["u"] > 1e-3 and d["F"] > 1e-3
 
 
@@ -232,7 +236,7 @@ def test_fmpy_simulate_ssp_applies_the_parameters_and_tracks(tmp_path, fmu_dir):
     assert "NonlinearController.kF" in names and "Trajectory.amp" in names
     assert {p.name: p.value for p in pset.parameters}["NonlinearController.delay_comp"] == "1"
     res = cosim.run_fmpy_ssp(path, exp)
-    run = master.run_fmus("position_sine_4hz", duration=1.0)
+    run = run_fmus("position_sine_4hz", duration=1.0)
     bench = _steady(run, "position_sine_4hz")
     got = _steady(res, "position_sine_4hz")
     assert got["steady_state_error"] <= 1.5 * bench["steady_state_error"], (got, bench)
@@ -255,7 +259,7 @@ def test_jacobi_target_writes_the_delay_compensation(tmp_path, fmu_dir):
     jac, exp = ssp.write_ssp("position_sine_4hz", tmp_path / "j.ssp", duration=0.1,
                              target="jacobi")
     assert delay_comp(gs) == 0 and delay_comp(jac) == 1
-    assert master.controller_parameters(exp)["delay_comp"] == 1
+    assert controller_parameters(exp)["delay_comp"] == 1
     with pytest.raises(Exception, match="target master"):
         ssp.write_ssp("position_sine_4hz", tmp_path / "x.ssp", target="parallel")
 
@@ -269,7 +273,7 @@ def test_libcosim_and_ecos_track_within_1_5x_of_the_bench_with_the_jacobi_target
     """Without the compensation the Jacobi masters' steady-state error is more
     than 1.5x the bench's (2.5x at 4 Hz); with delay_comp = 1 written into the SSP
     both the max and the steady-state error are within 1.5x."""
-    bench = _steady(master.run_fmus(scenario), scenario)
+    bench = _steady(run_fmus(scenario), scenario)
     plain, pexp = ssp.write_ssp(scenario, tmp_path / "p.ssp")
     worse = _steady(ssp.libcosim_record(plain, pexp), scenario)
     assert worse["steady_state_error"] > 1.5 * bench["steady_state_error"]

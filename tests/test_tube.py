@@ -189,15 +189,6 @@ def _fmus_present():
     return FMU_DIR.is_dir() and any(FMU_DIR.glob("*.fmu"))
 
 
-def _master_present():
-    try:
-        import bench.fmi.master  # noqa: F401
-    except ImportError:
-        return False
-    return hasattr(bench.fmi.master, "run_fmus")
-
-
-@pytest.mark.skipif(not _master_present(), reason="bench.fmi.master (the fmpy master) is not there yet")
 @pytest.mark.skipif(not _fmus_present(), reason=f"no FMUs in {FMU_DIR} (run build_fmus.py)")
 def test_fmu_run_passes_fast_subset():
     # a fresh process: pythonfmu FMUs share one interpreter per process

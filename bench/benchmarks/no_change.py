@@ -76,7 +76,12 @@ def fingerprints(fmu_dir=None, me_fmu=None, quick=False, log=print) -> dict:
     """
     from bench.benchmarks import perf
     from bench.experiment.scenarios import get_scenario
-    from bench.fmi import master
+    try:
+        from bench.experiment.experiment import experiment, run_in_process
+        from bench.fmi.freshness import DEFAULT_FMU_DIR
+        from bench.fmi.loop import FmuLoop, run_fmus
+    except ImportError:  # the tree before issue 13's split: one module held them all
+        from bench.fmi.master import DEFAULT_FMU_DIR, FmuLoop, experiment, run_fmus, run_in_process
     from bench.verify import reference as ref
     from bench.verify import tube
 
@@ -91,8 +96,8 @@ def fingerprints(fmu_dir=None, me_fmu=None, quick=False, log=print) -> dict:
         t0 = time.perf_counter()
         tr = tube.fmu_runner(case, fmu_dir)
         traces_fmu[case.name] = tr
-        rec_f = master.run_fmus(case.scenario, controller=case.controller, fmu_dir=fmu_dir)
-        rec_i = master.run_in_process(case.scenario, controller=case.controller)
+        rec_f = run_fmus(case.scenario, controller=case.controller, fmu_dir=fmu_dir)
+        rec_i = run_in_process(case.scenario, controller=case.controller)
         out[f"fmu_vs_in_process/{case.name}"] = {
             "columns": list(rec_i.columns),
             "bit_identical": all(np.array_equal(rec_f[c], rec_i[c]) for c in rec_i.columns),
@@ -116,12 +121,12 @@ def fingerprints(fmu_dir=None, me_fmu=None, quick=False, log=print) -> dict:
 
     log("perf: timed FMU loop, step loop")
     exp = perf.perf_experiment(duration=1.0)
-    loop = master.FmuLoop(exp, fmu_dir)
+    loop = FmuLoop(exp, fmu_dir)
     try:
         timed = loop.run(timing=True)
     finally:
         loop.close()
-    ip = master.run_in_process(exp)
+    ip = run_in_process(exp)
     out["perf/timed_fmu_loop"] = {"data": _h(timed.data), "equals_in_process":
                                   all(np.array_equal(timed[c], ip[c]) for c in ip.columns)}
     sl = perf.step_loop(exp)
@@ -148,18 +153,18 @@ def fingerprints(fmu_dir=None, me_fmu=None, quick=False, log=print) -> dict:
 
     log("ssp: Jacobi runs and reference")
     from bench.interop import ssp
-    jexp = master.experiment(replace(get_scenario("position_sine_4hz"), duration=0.3))
+    jexp = experiment(replace(get_scenario("position_sine_4hz"), duration=0.3))
     for clock in ("libcosim", "ecos"):
         out[f"ssp/jacobi_{clock}"] = _h(ssp.run_jacobi(jexp, fmu_dir=fmu_dir, clock=clock).data)
     jr = ssp.jacobi_reference(jexp)
     out["ssp/jacobi_reference"] = _h(*[jr[k] for k in sorted(jr)])
-    lexp = master.experiment(replace(get_scenario("step_rise_0.15s"), duration=0.3), controller="p")
+    lexp = experiment(replace(get_scenario("step_rise_0.15s"), duration=0.3), controller="p")
     out["ssp/jacobi_linear"] = _h(ssp.run_jacobi(lexp, fmu_dir=fmu_dir).data)
     if me_fmu:
         log("ME loop")
-        mexp = master.experiment(replace(get_scenario("position_sine_8.5hz"), duration=0.3))
+        mexp = experiment(replace(get_scenario("position_sine_8.5hz"), duration=0.3))
         a, st = ssp.run_me_loop(mexp, me_fmu)
-        b2, _ = ssp.run_me_loop(mexp, me_fmu, fmu_dir=fmu_dir or master.DEFAULT_FMU_DIR)
+        b2, _ = ssp.run_me_loop(mexp, me_fmu, fmu_dir=fmu_dir or DEFAULT_FMU_DIR)
         out["ssp/me_loop"] = {"data": _h(a.data), "with_fmus": _h(b2.data),
                               "events": [st["state_events"], st["input_events"]]}
     return out

@@ -21,7 +21,7 @@ def add_arguments(p):
                         "(a quick look, not the report)")
     p.add_argument("--seed", type=int, default=1, help="sensor-noise seed of the emulated rig (default 1)")
     p.add_argument("--effects", default=None, metavar="SPEC",
-                   help="effects of the emulated rig, as for 'run --effects' "
+                   help="effects of the emulated rig, as for 'record --effects' "
                         "(NAME[=k=v,...][,NAME...]; default: stiction, valve_dynamics, line_dynamics)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--fmu-check", dest="fmu_check", action="store_const", const=True, default="auto",

@@ -3,6 +3,5 @@
 - :mod:`bench.fmi.unit`: :class:`FmuUnit`, one FMI 2.0 instance through fmpy;
 - :mod:`bench.fmi.loop`: :func:`open_units`, :class:`FmuLoop`, :func:`run_fmus`;
 - :mod:`bench.fmi.freshness`: :func:`ensure_fmus` (rebuild stale FMUs);
-- :mod:`bench.fmi.master`: the old module's names, re-exported.
 """
 __all__ = []

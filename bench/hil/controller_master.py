@@ -17,7 +17,7 @@ initialises it, runs it, and closes the loop in real time:
 
 Row k of the trace holds the plant's samples at t_k and u_k (the offline
 convention of docs/INTERFACES.md), so with no loss the trace is the offline
-co-simulation (:func:`bench.fmi.master.run_fmus`) of the same scenario.
+co-simulation (:func:`bench.fmi.loop.run_fmus`) of the same scenario.
 
 A sample that misses its window is a one-sample delay of that y (here) or
 u (at the plant); both sides record them (``y_age`` in the trace, the
@@ -77,12 +77,13 @@ class HilError(BenchError):
 # --- the controller side's models ----------------------------------------------------
 
 class FmuControllerSide:
-    """Trajectory + controller FMU (bench.fmi.master.FmuUnit), stepped by the master."""
+    """Trajectory + controller FMU (bench.fmi.unit.FmuUnit), stepped by the master."""
 
     backend = "fmu"
 
     def __init__(self, exp, fmu_dir=None):
-        from bench.fmi.master import CONTROLLER_IO, TRAJ_OUTPUTS, open_units
+        from bench.experiment.experiment import CONTROLLER_IO
+        from bench.fmi.loop import TRAJ_OUTPUTS, open_units
         self.exp = exp
         # the same set-up as the offline loop (parameters from the experiment's slots)
         units = open_units(exp, ("Trajectory", exp.controller_fmu), fmu_dir, suffix="_hil")
@@ -215,7 +216,7 @@ def slave_descriptions(fmu_dir=None, backend="fmu", path=None):
     from bench.hil.plant_slave import CorePlantModel, FmuPlantModel
     if backend == "core":
         return [CorePlantModel().description(500.0, "", 0)]
-    from bench.fmi.master import DEFAULT_FMU_DIR
+    from bench.fmi.freshness import DEFAULT_FMU_DIR
     d = Path(fmu_dir) if fmu_dir else DEFAULT_FMU_DIR
     out = []
     for name in ("HydraulicPlant", "HydraulicRig"):
@@ -479,7 +480,7 @@ class HilMaster:
         self.sent_before_run = 1   # the initial outputs (scope Initialization_Run), id 0
 
     def plant_parameters(self):
-        from bench.fmi.master import plant_parameters
+        from bench.experiment.slots import plant_parameters
         return plant_parameters(self.exp)
 
     # -- the run
@@ -676,7 +677,7 @@ def run_hil(scenario, plant, out=None, duration=None, controller=None, friction=
             mute_after=None, spin_ns=None):
     """One HIL run; returns (Record, report).  Writes the trace and the
     timing report into ``out`` if given (also after a peer vanished)."""
-    from bench.fmi.master import Record, experiment
+    from bench.experiment.experiment import Record, experiment
     exp = experiment(scenario, rig, controller, friction, duration)
     descs = slave_descriptions(fmu_dir, backend, slave_description)
     side = (CoreControllerSide if backend == "core" else FmuControllerSide)(exp, fmu_dir)
@@ -784,13 +785,13 @@ def replay_offline(rec, applied, exp=None, fmu_dir=None, plant_fmu="HydraulicPla
     the plant output the HIL master used (``y_age`` of the record) and plant
     step k applies the command the slave applied (``applied``, the slave's
     ``--record-steps`` report: command index, -1 fail-safe, -2 none yet).
-    With no miss it is :func:`bench.fmi.master.run_fmus`; with misses it must
+    With no miss it is :func:`bench.fmi.loop.run_fmus`; with misses it must
     still give the HIL run's numbers exactly.  Returns an array like the
     record's data (without y_age)."""
     from bench.fmi.loop import FmuLoop
     from bench.schemes import drivers
     if exp is None:
-        raise ValueError("replay_offline needs the experiment (bench.fmi.master.experiment)")
+        raise ValueError("replay_offline needs the experiment (bench.experiment.experiment.experiment)")
     if plant_fmu != "HydraulicPlant":
         raise ValueError("replay_offline replays the HydraulicPlant FMU")
     n = len(rec)

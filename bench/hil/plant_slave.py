@@ -91,12 +91,12 @@ def _addr(addr):
 # --- the model behind the slave --------------------------------------------------
 
 class FmuPlantModel:
-    """HydraulicPlant / HydraulicRig through fmpy (bench.fmi.master.FmuUnit)."""
+    """HydraulicPlant / HydraulicRig through fmpy (bench.fmi.unit.FmuUnit)."""
 
     backend = "fmu"
 
     def __init__(self, name, path):
-        from bench.fmi.master import load_fmu
+        from bench.fmi.unit import load_fmu
         self.name = name
         self.path = Path(path)
         _, self.md = load_fmu(self.path)
@@ -107,7 +107,7 @@ class FmuPlantModel:
 
     def instantiate(self, parameters):
         """Instantiate and set ``parameters`` ({name: value})."""
-        from bench.fmi.master import FmuUnit
+        from bench.fmi.unit import FmuUnit
         self.close()
         self.unit = FmuUnit(self.name, self.path, instance_name=f"{self.name}_hil")
         if parameters:
@@ -250,7 +250,7 @@ def open_plant_model(kind="plant", fmu_dir=None, backend="fmu", log=log_stderr, 
         if effects:
             raise BenchError("hil: --effects needs the HydraulicRig FMU (--backend fmu)")
         return CorePlantModel()
-    from bench.fmi.master import DEFAULT_FMU_DIR
+    from bench.fmi.freshness import DEFAULT_FMU_DIR
     d = Path(fmu_dir) if fmu_dir else DEFAULT_FMU_DIR
     name = "HydraulicPlant"
     if kind == "rig":

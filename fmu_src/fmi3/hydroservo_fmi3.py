@@ -10,7 +10,7 @@ event indicators.  This module holds what both have in common:
 - variables by value reference in one list with getter/setter closures
   (units and descriptions from the core's tables, via
   :mod:`hydroservo_fmu`); the parameters are the FMI 2.0 plant's,
-  with the same names (so :func:`bench.fmi.master.plant_parameters` applies);
+  with the same names (so :func:`bench.experiment.slots.plant_parameters` applies);
 - errors: no exception ever leaves these classes (pythonfmu3 turns one into
   a fatal error): bad parameters and inputs are logged with status error
   and the instance is marked failed; the status shim of build_fmus3.py

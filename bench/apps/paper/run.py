@@ -174,8 +174,8 @@ def run_paper(out=DEFAULT_OUT, quick=False, seed=1, effects=None, figures=True,
     say("paper: P tuning scan (both columns) and settling over sensor seeds ...", flush=True)
     res.p_context = p_context(res, emus, scs, quick)
     if fmu_check == "auto":
-        from bench.fmi import master
-        fmu_check = not master.stale_fmus(names=FMU_CHECK_NAMES)
+        from bench.fmi.freshness import stale_fmus
+        fmu_check = not stale_fmus(names=FMU_CHECK_NAMES)
         if not fmu_check:
             say("paper: FMU check skipped (FMUs not built or out of date; --fmu-check builds them)")
     if fmu_check:

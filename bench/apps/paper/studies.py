@@ -67,16 +67,18 @@ def check_fmus(rig, scenario, say) -> dict:
     say : callable
         A print-like progress function.
     """
-    from bench.fmi import master
+    from bench.experiment.experiment import compare, experiment, run_in_process
+    from bench.fmi.freshness import ensure_fmus
+    from bench.fmi.loop import run_fmus
     try:
-        fmu_dir = master.ensure_fmus(None, names=FMU_CHECK_NAMES,
+        fmu_dir = ensure_fmus(None, names=FMU_CHECK_NAMES,
                                      log=lambda *a: say("  " + " ".join(map(str, a))))
-        exp = master.experiment(scenario, rig, "nonlinear", scenario.friction)
+        exp = experiment(scenario, rig, "nonlinear", scenario.friction)
         t0 = time.perf_counter()
-        a = master.run_fmus(exp, fmu_dir=fmu_dir)
+        a = run_fmus(exp, fmu_dir=fmu_dir)
         t_fmu = time.perf_counter() - t0
-        b = master.run_in_process(exp)
-        diff = master.compare(a, b, ["x", "p1", "p2", "u"])
+        b = run_in_process(exp)
+        diff = compare(a, b, ["x", "p1", "p2", "u"])
         say(f"paper: FMU check {scenario.name}: max relative difference "
             f"{max(diff.values()):.2e} ({t_fmu:.1f} s through the FMUs)")
         return {"scenario": scenario.name, "diff": diff, "seconds": t_fmu}
