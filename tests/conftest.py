@@ -1,7 +1,6 @@
 """Shared fixtures: the nominal rig and its plant; the FMUs built before collection."""
 import numpy as np
 import pytest
-
 from hydroservo.plant import equilibrium_pressures
 from hydroservo.rig import nominal_rig
 

@@ -28,21 +28,17 @@ fmpy = pytest.importorskip("fmpy")
 
 from fmpy import read_model_description, simulate_fmu  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
-
-from bench.experiment.experiment import experiment
-
-from bench.experiment.slots import plant_parameters
-
-from bench.fmi.freshness import FMU_NAMES, ensure_fmus
-
-from bench.fmi.loop import run_fmus
-
-from bench.fmi.unit import fmu_path
-from bench.verify import reference as R  # noqa: E402
-from bench.interop import ssp
-from bench.verify import tube  # noqa: E402
 from hydroservo.plant import Plant  # noqa: E402
 from hydroservo.rig import nominal_rig  # noqa: E402
+
+from bench.experiment.experiment import experiment  # noqa: E402
+from bench.experiment.slots import plant_parameters  # noqa: E402
+from bench.fmi.freshness import FMU_NAMES, ensure_fmus  # noqa: E402
+from bench.fmi.loop import run_fmus  # noqa: E402
+from bench.fmi.unit import fmu_path  # noqa: E402
+from bench.interop import ssp  # noqa: E402
+from bench.verify import reference as R  # noqa: E402
+from bench.verify import tube  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ("HydraulicPlant3", "HydraulicPlantME")

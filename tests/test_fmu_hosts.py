@@ -395,7 +395,6 @@ def test_fmusim_me_cvode_replays_the_reference_inside_its_tube(fmus, name, tmp_p
     import numpy as np
 
     from bench.experiment.experiment import experiment
-
     from bench.experiment.slots import plant_parameters
     from bench.verify import reference as R
     from bench.verify import tube

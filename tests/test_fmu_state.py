@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from bench.fmi.freshness import ensure_fmus
-
 from bench.fmi.unit import FmuUnit, fmu_path
+
 TS = 0.002
 MODELS = ("HydraulicPlant", "HydraulicRig", "NonlinearController", "LinearController", "Trajectory")
 

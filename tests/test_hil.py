@@ -357,8 +357,8 @@ def _misses(rep, plant):
 
 
 def _experiment(duration):
-    from bench.experiment.scenarios import get_scenario
     from bench.experiment.experiment import experiment
+    from bench.experiment.scenarios import get_scenario
     return experiment(get_scenario(SCENARIO), duration=duration)
 
 

@@ -23,7 +23,6 @@ import numpy as np
 import pytest
 
 from bench.fmi.freshness import ensure_fmus
-
 from bench.fmi.unit import FmuUnit, fmu_path
 from bench.interop import cosim, ssp
 
@@ -92,8 +91,8 @@ def test_libcosim_closed_loop_from_the_fmus(fmu_dir, exp):
     """The three FMUs added one by one with libcosimpy's API (no SSP), parameters
     as initial values, connections by value reference: the same trace as the
     bench's fmpy run in libcosim's Jacobi scheme, bit for bit."""
-    from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
     from libcosimpy.CosimSlave import CosimLocalSlave
@@ -131,8 +130,8 @@ def test_libcosim_closed_loop_from_the_fmus(fmu_dir, exp):
 
 @needs_libcosim
 def test_libcosim_runs_the_rig_with_effects_like_fmpy(fmu_dir):
-    from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
     from libcosimpy.CosimSlave import CosimLocalSlave

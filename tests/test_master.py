@@ -7,18 +7,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from bench.experiment import slots
-from bench.experiment.experiment import compare, experiment, initial_mode, run_in_process
-from bench.experiment.slots import controller_parameters, plant_parameters, trajectory_parameters
-from bench.fmi.freshness import DEFAULT_FMU_DIR, FMU_NAMES, _import_builder, ensure_fmus, stale_fmus
-from bench.fmi.loop import FmuLoop, MASTER_SCHEME, run_fmus
-from bench.fmi.unit import FmuUnit, _fmu_message, fmu_path, load_fmu
-from bench.experiment.scenarios import get_scenario
 from hydroservo import controller as ctl
 from hydroservo import trajectory as traj
 from hydroservo.closed_loop import simulate
 from hydroservo.errors import BenchError, ParameterError
+
+from bench.experiment import slots
+from bench.experiment.experiment import compare, experiment, initial_mode, run_in_process
+from bench.experiment.scenarios import get_scenario
+from bench.experiment.slots import controller_parameters, plant_parameters, trajectory_parameters
+from bench.fmi.freshness import DEFAULT_FMU_DIR, FMU_NAMES, _import_builder, ensure_fmus, stale_fmus
+from bench.fmi.loop import MASTER_SCHEME, FmuLoop, run_fmus
+from bench.fmi.unit import FmuUnit, _fmu_message, fmu_path, load_fmu
 
 ROOT = Path(__file__).resolve().parent.parent
 RTOL = 1e-9

@@ -7,16 +7,34 @@ import math
 
 import numpy as np
 import pytest
-from scipy.optimize import brentq
-
 from conftest import record_plant
 from hydroservo.chamber import pressure_rate, volumes
 from hydroservo.errors import ParameterError
-from hydroservo.parameters import (A1, A2, BETA, C1, C2, C3, C4, DP_LAM, FC_NEG,
-                                   FC_POS, FS_NEG, FS_POS, MASS, PR, PS, P_FLOOR,
-                                   STROKE, V10, V20, VISCOUS)
+from hydroservo.parameters import (
+    A1,
+    A2,
+    BETA,
+    C1,
+    C2,
+    C3,
+    C4,
+    DP_LAM,
+    FC_NEG,
+    FC_POS,
+    FS_NEG,
+    FS_POS,
+    MASS,
+    P_FLOOR,
+    PR,
+    PS,
+    STROKE,
+    V10,
+    V20,
+    VISCOUS,
+)
 from hydroservo.plant import Plant, advance, fluid_force, replay, rhs, work_arrays
 from hydroservo.valve import flows, signed_root
+from scipy.optimize import brentq
 
 
 def pressures_for_force(P, F, p2=2.5e6):

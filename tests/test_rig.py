@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from hydroservo.errors import RigError
 from hydroservo.parameters import A1, A2, BETA, PLANT_INDEX, STROKE
 from hydroservo.plant import check_plant_parameters

@@ -17,9 +17,7 @@ import numpy as np
 import pytest
 
 from bench.experiment.slots import controller_parameters, plant_parameters, trajectory_parameters
-
 from bench.fmi.freshness import ensure_fmus
-
 from bench.fmi.loop import run_fmus
 from bench.interop import ssp
 

@@ -4,10 +4,9 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import quad
-
 from hydroservo import trajectory
 from hydroservo.trajectory import OUTPUTS, evaluate, smooth_step
+from scipy.integrate import quad
 
 X, V, A, J, F, DF, U = range(7)
 assert OUTPUTS == ("x_ref", "v_ref", "a_ref", "j_ref", "F_ref", "F_ref_dot", "u_ref")

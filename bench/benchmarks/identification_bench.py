@@ -29,14 +29,13 @@ import sys
 import time
 
 import numpy as np
-
-from hydroservo.friction import slip_force
 from hydroservo import parameters as prm
+from hydroservo.friction import slip_force
 from hydroservo.rig import nominal_rig
 
 from bench.emulator import EFFECTS, RigEmulator, Sensors
-from bench.identification import identify_friction, identify_valve_and_beta, signals, table_eval
 from bench.experiment.scenarios import Scenario, get_scenario
+from bench.identification import identify_friction, identify_valve_and_beta, signals, table_eval
 
 #: The known parameter errors of the benchmark rig.
 PARAMETER_ERROR = dict(c_scale=0.85, c_skew=1.1, beta_scale=0.8, mass_scale=1.0, coulomb_scale=1.0)

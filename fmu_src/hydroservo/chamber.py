@@ -10,8 +10,7 @@ polytropically, x_a(p) = alpha*(p_atm/(p + p_atm))**(1/kappa), and
 import math
 
 from .jit import kernel
-from .parameters import (A1, A2, AIR_FRAC, AIR_KAPPA, BETA, LINE_F, LINE_FRAC,
-                         P_ATM, P_FLOOR, STROKE, V10, V20)
+from .parameters import A1, A2, AIR_FRAC, AIR_KAPPA, BETA, LINE_F, LINE_FRAC, P_ATM, P_FLOOR, STROKE, V10, V20
 
 
 @kernel

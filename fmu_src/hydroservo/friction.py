@@ -17,8 +17,7 @@ only records the direction.
 import math
 
 from .jit import kernel
-from .parameters import (FC_NEG, FC_POS, FS_NEG, FS_POS, STROKE, VISCOUS,
-                         V_SMOOTH, V_STRIBECK)
+from .parameters import FC_NEG, FC_POS, FS_NEG, FS_POS, STROKE, V_SMOOTH, V_STRIBECK, VISCOUS
 
 INF = math.inf
 

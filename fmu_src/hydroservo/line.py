@@ -20,9 +20,22 @@ import math
 from .chamber import bulk_modulus
 from .errors import ParameterError
 from .jit import HAVE_NUMPY, kernel, np
-from .parameters import (A1, A2, BETA, LINE_F, LINE_FRAC, LINE_L1, LINE_L2,
-                         LINE_R1, LINE_R2, LINE_SEGMENTS, LINE_ZETA, STROKE,
-                         V10, V20)
+from .parameters import (
+    A1,
+    A2,
+    BETA,
+    LINE_F,
+    LINE_FRAC,
+    LINE_L1,
+    LINE_L2,
+    LINE_R1,
+    LINE_R2,
+    LINE_SEGMENTS,
+    LINE_ZETA,
+    STROKE,
+    V10,
+    V20,
+)
 
 
 def ladder_modes(v_line, v_chamber, beta, inertance, n=LINE_SEGMENTS):
@@ -62,7 +75,7 @@ def derive_line_parameters(P):
     beta = P[BETA]
     x_mid = 0.5 * P[STROKE]
     fmax = 0.0
-    for v0, area, vol_ch, iL, iR in (
+    for v0, _area, vol_ch, iL, iR in (
             (P[V10], P[A1], P[V10] * (1 - frac) + P[A1] * x_mid, LINE_L1, LINE_R1),
             (P[V20], P[A2], P[V20] * (1 - frac) + P[A2] * x_mid, LINE_L2, LINE_R2)):
         f_unit = ladder_modes(v0 * frac, vol_ch, beta, 1.0)[0]

@@ -27,15 +27,37 @@ fades a falling pressure smoothly towards the floor).
 """
 import math
 
-
 from .chamber import pressure_rate, volumes
 from .errors import ParameterError
 from .friction import mode_at_rest, slip_force, stick_band
 from .jit import kernel, np, parallel_kernel, prange
 from .line import derive_line_parameters, line_rates
-from .parameters import (A1, A2, BETA, C1, C2, C3, C4, DP_LAM, LEAK_C, LINE_F, LINE_FRAC,
-                         LINE_SEGMENTS, MASS, PLANT_PARAMETERS, PR, PS, P_FLOOR, SPOOL_FN,
-                         STROKE, U_MAX, U_OVERLAP, V10, V20, V_SMOOTH)
+from .parameters import (
+    A1,
+    A2,
+    BETA,
+    C1,
+    C2,
+    C3,
+    C4,
+    DP_LAM,
+    LEAK_C,
+    LINE_F,
+    LINE_FRAC,
+    LINE_SEGMENTS,
+    MASS,
+    P_FLOOR,
+    PLANT_PARAMETERS,
+    PR,
+    PS,
+    SPOOL_FN,
+    STROKE,
+    U_MAX,
+    U_OVERLAP,
+    V10,
+    V20,
+    V_SMOOTH,
+)
 from .valve import flows, overlap, spool_rates
 
 X, V, P1, P2, XS, VS = 0, 1, 2, 3, 4, 5

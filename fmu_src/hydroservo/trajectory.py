@@ -22,7 +22,6 @@ moves are stored from slot ``MOVES`` on as triples (t_i, d_i, T_i).
 """
 import math
 
-
 from .jit import kernel, np
 
 SINE, STEPS, FORCE_SINE = 0, 1, 2

@@ -11,8 +11,7 @@ value and slope at |dp| = dp_lam and bounds the slope at 5/(4*sqrt(dp_lam))
 import math
 
 from .jit import kernel
-from .parameters import (C1, C2, C3, C4, DP_LAM, DROOP, PR, PS, SPOOL_FN,
-                         SPOOL_RATE, SPOOL_ZETA, U_MAX, U_OVERLAP)
+from .parameters import C1, C2, C3, C4, DP_LAM, DROOP, PR, PS, SPOOL_FN, SPOOL_RATE, SPOOL_ZETA, U_MAX
 
 
 @kernel
