@@ -142,17 +142,21 @@ def measure(repeats=5, rig=None, fmu_dir=None, duration=PERF_DURATION, fmus=None
                                                 (float(v) for v in np.median(parts, axis=0) * 1e-3)))
 
     # the FMUs: warm-up run, then repeats of the loop alone
-    fmi_times = []
+    fmi_times, fmi_cpu = [], []
     rec = None
     for i in range(repeats + 1):
         loop = FmuLoop(exp, fmu_dir, fmus=fmus, maps=maps)
         try:
+            c0 = time.process_time()
             rec = loop.run()
+            cpu = time.process_time() - c0
         finally:
             loop.close()
         if i:
             fmi_times.append(rec.meta["wall_time"])
+            fmi_cpu.append(cpu)
     res["fmi"] = statistics.median(fmi_times)
+    res["fmi_cpu"] = statistics.median(fmi_cpu)
     res["fmi_all"] = fmi_times
     if fmus:
         res["plug_in_fmus"] = {k: str(v) for k, v in fmus.items()}
@@ -195,7 +199,8 @@ def report(res):
         f"scenario: {res['scenario']} ({res['samples']} samples at Ts = {res['Ts'] * 1e3:g} ms, "
         f"plant n_sub = {res['n_sub']} RK4 sub-steps), median of {res['repeats']} repeats",
         "",
-        f"FMI loop (3 FMUs through fmpy):   {res['fmi']:.3f} s wall  = {res['rt_factor']:.1f}x real time"
+        f"FMI loop (3 FMUs through fmpy):   {res['fmi']:.3f} s wall, {res['fmi_cpu']:.3f} s CPU"
+        f"  = {res['rt_factor']:.1f}x real time by wall, {res['sim_time'] / res['fmi_cpu']:.1f}x by CPU"
         f"  ({us(res['fmi']):.1f} us per sample; best of the repeats {res['fmi_best']:.3f} s "
         f"= {res['sim_time'] / res['fmi_best']:.1f}x)",
         "  per FMU, doStep + its set/get calls (instrumented run, "
