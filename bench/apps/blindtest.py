@@ -415,7 +415,7 @@ def write_markdown(summary, out, title="Blind test of the diagnosis", preface=""
     s = summary
     L = [f"# {title}", "", preface, "",
          f"{s['cases']} cases; {s['cpu_seconds_per_case']:.1f} s CPU per case (median), "
-         f"{s['seconds_per_case']:.1f} s wall with 2 workers on a shared 2-core machine.", "",
+         f"{s['seconds_per_case']:.1f} s wall per case in its worker (2 workers on a shared 2-core machine).", "",
          "## Per group", "", "| group | cases | right | rate | what counts as right |", "|---|---|---|---|---|"]
     what = {"single": "the withheld class named", "none": "`none`",
             "two": "both withheld effects named (`effects`)", "outside": "`unexplained`",
