@@ -18,8 +18,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from hydroservo import closed_loop, parameters as prm
+from hydroservo import closed_loop
+from hydroservo import parameters as prm
 from hydroservo.errors import ParameterError
 from hydroservo.line import derive_line_parameters
 from hydroservo.plant import check_plant_parameters, substeps

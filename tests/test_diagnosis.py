@@ -4,12 +4,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hydroservo.rig import nominal_rig
 
 from bench.cli import main
 from bench.diagnosis import decision, floor, replay
 from bench.diagnosis.windows import make_windows
 from bench.traces import read_trace, write_trace
-from hydroservo.rig import nominal_rig
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "shared" / "data" / "examples"
 
@@ -142,8 +142,9 @@ def test_windows_match_the_trace(tmp_path):
 @pytest.mark.skipif(not (EXAMPLES / "valve_deadband").exists(), reason="shared/data/examples not present")
 def test_independent_example_is_named(tmp_path, capsys):
     """A trace pair from the independent emulator (shared/data/examples), with its report and export."""
-    from bench.emulator import RigEmulator
     from hydroservo.rig import load_rig
+
+    from bench.emulator import RigEmulator
     out = tmp_path / "diag"
     rig_file = tmp_path / "diagnosed.toml"
     d = EXAMPLES / "valve_deadband"

@@ -28,7 +28,8 @@ EXAMPLE = Path(__file__).resolve().parents[3] / "shared" / "data" / "examples" /
 
 
 def _load():
-    return "load average %.2f %.2f %.2f" % os.getloadavg()
+    a, b, c = os.getloadavg()
+    return f"load average {a:.2f} {b:.2f} {c:.2f}"
 
 
 def run_once(src, traces, out, jobs=None, extra=()):

@@ -7,7 +7,6 @@ add up to the overall gap.
 import numpy as np
 
 from .smooth import savgol
-
 from .windows import BURN_IN
 
 SIGNALS = ("x", "p1", "p2")

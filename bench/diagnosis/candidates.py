@@ -22,9 +22,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from hydroservo import parameters as prm
 
 from bench.emulator import EFFECTS
-from hydroservo import parameters as prm
 
 __all__ = ["Free", "Candidate", "Model", "recalibration", "plant_vector", "NOMINAL",
            "EFFECT_CANDIDATES", "ALL_EFFECTS", "DEVIATION_PARAMETERS", "N_RECAL", "RECAL_NAMES"]

@@ -14,12 +14,11 @@ import os
 import time
 
 import numpy as np
-
-from hydroservo import parameters as prm
 from hydroservo.errors import TraceError
 from hydroservo.rig import load_rig
 
-from . import analysis, calibration, candidates as C, decision, fitting, floor, replay
+from . import analysis, calibration, decision, fitting, floor, replay
+from . import candidates as C
 from .windows import MAX_HELD_WINDOWS, MAX_TRAIN_WINDOWS, WINDOW, make_windows
 
 __all__ = ["diagnose", "check_excitation", "check_values", "set_jobs", "MIN_DURATION"]

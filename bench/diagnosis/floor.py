@@ -12,9 +12,8 @@ are reported both raw and as their excess over this floor.
 """
 import numpy as np
 
-from .smooth import savgol
-
 from .replay import gap, predict, project, residuals, state_sensitivities
+from .smooth import savgol
 from .windows import MAX_DELAY, Windows
 
 #: synthetic sample at which the second replay starts (the SG filter needs 5 either side)
@@ -49,7 +48,7 @@ def noise_levels(traces):
 def floor_gap(win, P, delay, n_sub, levels, seed=0):
     """Gap that a perfect model ``P`` would leave on windows like ``win``."""
     rng = np.random.default_rng(seed)
-    K, W = win.K, win.W
+    W = win.W
     truth = predict(win, P[None, :], [delay], n_sub)[0]     # samples start+1 .. start+W
     synth = truth[:, :, [0, 2, 3]].copy()
     for i, (sigma, q) in enumerate(levels):

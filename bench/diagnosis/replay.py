@@ -5,7 +5,6 @@ The commands are the recorded ones, held over each sample as on the rig
 (:func:`hydroservo.plant.replay`, parallel over windows and sets).
 """
 import numpy as np
-
 from hydroservo import parameters as prm
 from hydroservo.plant import LINE1, LINE2, replay, state_size
 

@@ -8,7 +8,6 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-
 from hydroservo.errors import BenchError
 
 from . import analysis
@@ -64,7 +63,7 @@ def _figures(result, folder):
     t = (np.arange(1, win.W + 1)) * win.Ts
     units = (("x", 0, 0, 1e3, "position (mm)"), ("p1", 1, 2, 1e-5, "p1 (bar)"), ("p2", 2, 3, 1e-5, "p2 (bar)"))
     for j, w in enumerate(ww):
-        for i, (sig, mi, pi, sc, lab) in enumerate(units):
+        for i, (_sig, mi, pi, sc, lab) in enumerate(units):
             ax = axes[i, j]
             tt = w["t_start"] + t
             ax.plot(tt, win.meas[j, :, mi] * sc, "k", lw=1.2, label="measured")
@@ -115,7 +114,7 @@ def _figures(result, folder):
         ax.plot(f, np.log10(sa[:, i] + 1e-12), label=f"chosen model ({chosen})")
         ax.set_ylabel(f"log10 power, {sig[i]}")
         ax.locator_params(nbins=4)
-        for lo, hi in analysis.BANDS[1:]:
+        for lo, _hi in analysis.BANDS[1:]:
             ax.axvline(lo, color="0.85", lw=0.6)
     axes[0].legend()
     axes[-1].set_xlabel("frequency (Hz)")
