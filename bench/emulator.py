@@ -241,7 +241,7 @@ def rig_effects(rig):
     Returns {name: {param: value}} with defaults filled; raises ParameterError
     naming the file, effect and parameter for an unknown or out-of-limits one.
     """
-    raw = getattr(rig, "_cache", {}).get("effects") or {}
+    raw = rig.effects
     out = {}
     for name, params in raw.items():
         if name not in EFFECTS or not isinstance(params, dict):

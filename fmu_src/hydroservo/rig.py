@@ -11,7 +11,7 @@ try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10 (an FMU in an older host Python)
     from . import _toml as tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from .errors import RigError
@@ -44,6 +44,9 @@ class Rig:
 
     values: dict
     source: str = "<built-in nominal>"
+    #: ``[effects.NAME]`` tables of the rig file (unmodelled effects, e.g. as
+    #: exported by ``bench diagnose --export``): read by the rig emulator only.
+    effects: dict = field(default_factory=dict, compare=False)
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __getitem__(self, key):
@@ -124,7 +127,7 @@ def parse_rig(data, source="<rig>"):
     """Rig from the parsed TOML mapping ``data`` (layout of nominal.toml)."""
     values = {}
     for section in data:
-        if section not in RIG_LAYOUT:
+        if section not in RIG_LAYOUT and section != "effects":  # [effects.NAME]: Rig.effects
             raise RigError(f"{source}: unknown section [{section}] "
                            f"(expected {', '.join(RIG_LAYOUT)})")
     for section, keys in RIG_LAYOUT.items():
@@ -141,7 +144,11 @@ def parse_rig(data, source="<rig>"):
             if key not in table:
                 raise RigError(f"{source}: missing key '{key}' in [{section}]")
             values[key] = table[key]
-    return validate_rig(values, source)
+    rig = validate_rig(values, source)
+    effects = data.get("effects", {})
+    if not isinstance(effects, dict) or not all(isinstance(t, dict) for t in effects.values()):
+        raise RigError(f"{source}: [effects] must hold tables [effects.NAME] of effect parameters")
+    return replace(rig, effects=dict(effects)) if effects else rig
 
 
 def load_rig(path=None):
@@ -151,6 +158,8 @@ def load_rig(path=None):
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise RigError(f"{path}: cannot read rig file ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise RigError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
