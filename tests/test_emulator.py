@@ -11,11 +11,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.signal import cont2discrete, csd, welch
-
-from bench.emulator import (EFFECTS, RigEmulator, Sensors, apply_effects, check_effect,
-                            parse_effects)
-from bench.experiment.scenarios import get_scenario
 from hydroservo import closed_loop
 from hydroservo import parameters as prm
 from hydroservo.chamber import bulk_modulus, volumes
@@ -25,6 +20,10 @@ from hydroservo.friction import slip_force
 from hydroservo.line import ladder_modes
 from hydroservo.plant import P1, P2, XS, Plant, equilibrium_pressures, substeps
 from hydroservo.valve import flows, overlap
+from scipy.signal import cont2discrete, csd, welch
+
+from bench.emulator import EFFECTS, RigEmulator, Sensors, apply_effects, check_effect, parse_effects
+from bench.experiment.scenarios import get_scenario
 
 MID = 0.61   # mid-stroke, m
 col = COLUMNS.index

@@ -308,7 +308,8 @@ def summarise(rows):
     two = [r for r in rows if r["group"] == "two"]
     if two:
         out["two_effect"] = {"both_named": float(np.mean([correct(r) for r in two])),
-                             "dominant_among_truth": float(np.mean([r["predicted"] in r["truth_effects"] for r in two])),
+                             "dominant_among_truth": float(np.mean([r["predicted"] in r["truth_effects"]
+                                                                    for r in two])),
                              "cases": [{"case": r["case"], "truth": r["truth_effects"], "named": r.get("named", []),
                                         "predicted": r["predicted"]} for r in two]}
     outside = [r for r in rows if r["group"] == "outside"]
@@ -351,7 +352,8 @@ def summarise(rows):
     out["calibration"] = cal
     out["_maps"] = maps
     out["seconds_per_case"] = float(np.median([r["seconds"] for r in rows])) if rows else float("nan")
-    out["cpu_seconds_per_case"] = float(np.median([r.get("cpu_seconds", float("nan")) for r in rows])) if rows else float("nan")
+    out["cpu_seconds_per_case"] = (float(np.median([r.get("cpu_seconds", float("nan")) for r in rows]))
+                                   if rows else float("nan"))
     return out
 
 

@@ -73,6 +73,7 @@ def report_text(s):
         lines.append(f"chosen-model parameters within 5 % of the truth or flagged: "
                      f"{s['parameters']['all_ok']:.2f} of {s['parameters']['cases']} one-effect/no-effect cases")
     c = s["calibration"]
-    lines.append(f"calibration: ECE {c['ece']:.3f} (cross-fitted, {c['folds']} folds; raw score ECE {c['raw_ece']:.3f})")
+    lines.append(f"calibration: ECE {c['ece']:.3f} (cross-fitted, {c['folds']} folds; "
+                 f"raw score ECE {c['raw_ece']:.3f})")
     lines.append(f"{s['cpu_seconds_per_case']:.1f} s CPU per case (median), {s['cases']} cases")
     return "\n".join(lines)

@@ -7,6 +7,7 @@ required; an unknown key or a missing section is an error naming the file and
 the key.  All values are SI.
 """
 import math
+
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10 (an FMU in an older host Python)
