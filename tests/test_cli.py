@@ -1,6 +1,7 @@
 """The commands list / run / perf, and the CLI's handling of user mistakes."""
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -236,9 +237,9 @@ def test_results_on_stdout_progress_on_stderr(tmp_path):
 def test_out_is_a_directory_with_a_documented_default():
     from bench.cli import build_parser
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    for name in ("record", "identify", "sweep", "plot"):
+    for name in ("record", "identify", "sweep", "plot", "run", "diagnose", "hil"):
         text = " ".join(sub.choices[name].format_help().split())
-        assert "--out DIR" in text and "default: out/" in text, name
+        assert ("--out DIR" in text or "--out OUT" in text) and re.search(r"default:? out/", text), name
 
 
 def test_errors_show_plain_numbers_not_numpy_reprs(tmp_path):
@@ -331,3 +332,4 @@ def test_paper_effects_help_names_an_option_that_exists():
     record = subprocess.run([sys.executable, "-m", "bench", "record", "--help"], cwd=ROOT,
                             capture_output=True, text=True, timeout=120)
     assert "--effects" in record.stdout
+

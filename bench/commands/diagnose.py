@@ -11,7 +11,8 @@ MAX_TRACE_BYTES = 400 * 1024 * 1024
 def add_arguments(p):
     p.add_argument("traces", nargs="+", help="recorded traces (docs/FORMAT.md), same rig")
     p.add_argument("--rig", default=None, help="nominal rig TOML (default: the shipped nominal)")
-    p.add_argument("--out", required=True, help="output folder for diagnosis.json and report.html")
+    p.add_argument("--out", default="out/diagnosis", metavar="DIR",
+                   help="output folder for diagnosis.json and report.html (default out/diagnosis)")
     p.add_argument("--jobs", type=int, default=None,
                    help="threads for the parallel replays (default: all cores)")
     p.add_argument("--export", default=None, metavar="RIG.toml",

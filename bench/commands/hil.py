@@ -72,7 +72,8 @@ def add_arguments(p):
     g = p.add_argument_group("controller")
     g.add_argument("--scenario", default="position_sine_2hz", help="scenario name (python -m bench list)")
     g.add_argument("--duration", type=float, default=None, help="seconds to run (default: the scenario's)")
-    g.add_argument("--out", default=None, help="output directory (trace.csv, timing.txt, lateness.png)")
+    g.add_argument("--out", default="out/hil", metavar="DIR",
+                   help="output directory (trace.csv, timing.txt, lateness.png; default out/hil)")
     g.add_argument("--controller", choices=["nonlinear", "force", "p", "pd"], default=None)
     g.add_argument("--friction", choices=["none", "coulomb", "table"], default=None)
     g.add_argument("--rig", default=None, help="nominal rig TOML (default: shipped nominal)")
@@ -201,8 +202,6 @@ def run_controller(args):
 
     from bench.experiment.scenarios import get_scenario
     from bench.hil.controller_master import DEFAULT_WINDOW, format_report, run_hil
-    if not args.out:
-        raise BenchError("hil controller: --out DIR is required")
     plant = _addr(args.plant, "--plant")
     bind = _addr(args.bind or "127.0.0.1:0", "--bind")
     scenario = get_scenario(args.scenario)
