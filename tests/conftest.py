@@ -49,7 +49,8 @@ def pytest_sessionstart(session):
     the build runs in a child process, so no FMU is loaded here.)
     """
     try:
-        from bench.fmi.freshness import ensure_fmus
-        ensure_fmus(log=lambda msg: print(f"\nconftest: {msg}"))
+        from bench.fmi.freshness import FMU_NAMES, ensure_fmus
+        # the loop's FMUs and the rig emulator (HIL rig, DCP interop and emulator tests)
+        ensure_fmus(names=(*FMU_NAMES, "HydraulicRig"), log=lambda msg: print(f"\nconftest: {msg}"))
     except Exception as exc:  # the FMU tests then skip and say why
         print(f"\nconftest: could not build the FMUs ({exc})")
