@@ -9,7 +9,12 @@ these helpers, and every FMU bundles this module beside the core.
   :data:`hydroservo.controller.DEFAULTS`), so a slot added to a table
   appears in the FMUs;
 - validation of parameter values with one-line messages naming the value;
-- the FMU state as compact JSON (floats round-trip exactly).
+- the FMU state as compact JSON (floats round-trip exactly);
+- the life cycle and time guard of co-simulation (:func:`call_refused`,
+  :func:`step_refused`, :data:`MAX_STEP`): the FMI 2.0 / 3.0 state machine
+  (instantiated -> initialization mode -> step mode -> terminated; reset
+  returns to instantiated), contiguous communication points, and a bound on
+  the communication step size h.
 
 The module name is unique in a process (pythonfmu and pythonfmu3 find
 modules by name).
@@ -37,12 +42,27 @@ __all__ = ["BenchError", "ParameterError", "PLANT_RIG_KEYS", "NUMERIC_KEYS", "EF
            "parameter_info", "nominal_values", "rig_from_values", "plant_vector_from",
            "check_finite", "check_choice", "check_range", "check_positive",
            "state_to_bytes", "state_from_bytes", "controller_settings", "check_settings",
-           "Setting", "SETTING_FAMILY", "tolist"]
+           "Setting", "SETTING_FAMILY", "tolist", "MAX_STEP", "PHASE_NAMES", "call_refused",
+           "step_refused", "TIME_RTOL"]
 
 #: Communication step of the DefaultExperiment (the bench's 2 ms master step).
 DEFAULT_STEP = 0.002
 #: Largest n_sub accepted (a typo guard: 1e5 RK4 steps per 2 ms step).
 MAX_SUBSTEPS = 100000
+#: Largest communication step size h accepted by doStep, s.  The plant
+#: integrates a step with RK4 sub-steps whose number grows with h
+#: (:func:`hydroservo.plant.substeps`); the bench steps with h = Ts (2 ms), and
+#: a step above 1 s is a unit or typo error that would otherwise run for
+#: minutes.  doStep with h > MAX_STEP (or h <= 0, or not finite) is refused
+#: with fmi2Error / fmi3Error before anything is computed.
+MAX_STEP = 1.0
+#: Relative tolerance of the communication point check: doStep(t, h) must
+#: have |t - t_end| <= TIME_RTOL * max(1, |t_end|), t_end the end of the last
+#: step (or the start time, for the first step).
+TIME_RTOL = 1e-9
+
+#: Phases of an instance (the FMI 2.0 / 3.0 co-simulation states), by index.
+PHASE_NAMES = ("instantiated", "initialization mode", "step mode", "terminated")
 
 #: Names of the plant slots in messages (the areas are derived from bore, rod).
 _PLANT_NAMES = [{"A1": "A1 (from bore)", "A2": "A2 (from bore, rod)"}.get(p.name, p.name)
@@ -116,6 +136,37 @@ def check_positive(source, **values):
     for name, val in values.items():
         if not (math.isfinite(val) and val > 0.0):
             raise ParameterError(f"{_where(source)}{name} = {val!r} must be > 0")
+
+
+def call_refused(call, phase, allowed):
+    """None if ``call`` is allowed in ``phase`` (an index of
+    :data:`PHASE_NAMES`), else the message that refuses it."""
+    if phase in allowed:
+        return None
+    ok = " or ".join(PHASE_NAMES[p] for p in allowed)
+    return (f"{call} called in state '{PHASE_NAMES[phase]}' (allowed only in {ok}); "
+            f"the call is refused and changes nothing")
+
+
+def step_refused(call, t, h, t_end, first):
+    """None if doStep(t, h) continues the last step (ending at ``t_end``;
+    ``first``: no step yet, ``t_end`` is the start time) with
+    0 < h <= :data:`MAX_STEP`, else the message that refuses it."""
+    if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0.0):
+        return f"{call}: communication step size h = {h!r} s must be > 0"
+    if h > MAX_STEP:
+        return (f"{call}: communication step size h = {h!r} s is larger than the largest "
+                f"accepted, {MAX_STEP!r} s (MAX_STEP, docs/INTERFACES.md): take shorter steps")
+    if not (isinstance(t, (int, float)) and math.isfinite(t)
+            and abs(t - t_end) <= TIME_RTOL * max(1.0, abs(t_end))):
+        if first:
+            return (f"{call}: currentCommunicationPoint = {t!r} s, but the first step must "
+                    f"start at the start time {t_end!r} s")
+        how = ("is not a finite number" if not math.isfinite(t)
+               else "steps backwards" if t < t_end else "skips ahead")
+        return (f"{call}: currentCommunicationPoint = {t!r} s {how}: the last step ended at "
+                f"{t_end!r} s (steps must be contiguous; restore an FMU state to go back)")
+    return None
 
 
 def state_to_bytes(state):

@@ -19,6 +19,17 @@ kernels of :mod:`hydroservo`; this module holds what they have in common:
   carry a small C shim in front of the pythonfmu binary that makes every FMI
   call return the worst status logged during the call, so the caller gets
   ``fmi2Error`` together with the message;
+- the life cycle and time (:func:`hydroservo_fmu.call_refused`,
+  :func:`hydroservo_fmu.step_refused`): the FMI 2.0 co-simulation state
+  machine is followed (instantiated -> initialization mode -> step mode ->
+  terminated; fmi2Reset gives a fresh instance).  A call in the wrong state
+  (doStep before fmi2ExitInitializationMode or after fmi2Terminate, a second
+  fmi2EnterInitializationMode, ...) is refused with fmi2Error and a message
+  naming the call and the state, and changes nothing.  doStep(t, h) must
+  continue the last step (t = the end of the last step, relative tolerance
+  1e-9; the first step starts at the start time of fmi2SetupExperiment) and
+  have 0 < h <= MAX_STEP (1 s); otherwise it is refused with fmi2Error before
+  anything is computed, and the instance stays usable;
 - the FMU state: the whole internal state (all variable values, the
   physics state such as the plant's y and mode or the controller's observer,
   the phase of the instance) is saved and restored, and serialised as JSON
@@ -41,11 +52,13 @@ import math
 from hydroservo import __version__
 from hydroservo_fmu import (
     DEFAULT_STEP,
+    MAX_STEP,
     MAX_SUBSTEPS,
     NUMERIC_KEYS,
     PLANT_INDEX,
     PLANT_RIG_KEYS,
     BenchError,
+    call_refused,
     check_positive,
     check_range,
     nominal_values,
@@ -53,6 +66,7 @@ from hydroservo_fmu import (
     plant_vector_from,
     state_from_bytes,
     state_to_bytes,
+    step_refused,
     tolist,
 )
 from pythonfmu.default_experiment import DefaultExperiment
@@ -60,7 +74,7 @@ from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variabil
 from pythonfmu.fmi2slave import Fmi2Slave
 from pythonfmu.variables import Integer, Real
 
-__all__ = ["SlaveBase", "PlantSlave", "hold_globals", "DEFAULT_STEP"]
+__all__ = ["SlaveBase", "PlantSlave", "hold_globals", "DEFAULT_STEP", "MAX_STEP"]
 
 PHASE_INSTANTIATED, PHASE_INIT, PHASE_STEP, PHASE_TERMINATED = range(4)
 
@@ -131,6 +145,7 @@ class SlaveBase(Fmi2Slave):
         self._phase = PHASE_INSTANTIATED
         self._failed = False
         self._t_start = 0.0
+        self._t_end = None      # end of the last doStep (None: no step yet)
         self._source = f"{type(self).__name__} '{self.instance_name}'"
         self.declare()
         self._update_settable()
@@ -204,19 +219,43 @@ class SlaveBase(Fmi2Slave):
         self._failed = True
         return False
 
+    def refuse(self, msg):
+        """Log an error for a call refused before it changed anything (the
+        instance stays usable); returns False."""
+        self.log(f"{self._source}: {msg}", Fmi2Status.error)
+        return False
+
+    def _wrong_phase(self, call, *allowed):
+        """True (and the refusal logged) unless the phase is one of ``allowed``."""
+        msg = call_refused(call, self._phase, allowed)
+        if msg is None:
+            return False
+        self.refuse(msg)
+        return True
+
     def _reject(self, what, vrs):
         names = [self.vars[vr].name if vr in self.vars else f"#{vr}" for vr in vrs]
         self.log(f"{self._source}: {what} {', '.join(names)}", Fmi2Status.error)
 
     # --- life cycle -----------------------------------------------------------
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if self._wrong_phase("fmi2SetupExperiment", PHASE_INSTANTIATED):
+            return
+        if not math.isfinite(start_time):
+            self.refuse(f"fmi2SetupExperiment: startTime = {start_time!r} is not a finite number")
+            return
         self._t_start = float(start_time)
 
     def enter_initialization_mode(self):
+        if self._wrong_phase("fmi2EnterInitializationMode", PHASE_INSTANTIATED):
+            return
         self._phase = PHASE_INIT
         self._update_settable()
 
     def exit_initialization_mode(self):
+        if self._wrong_phase("fmi2ExitInitializationMode", PHASE_INIT):
+            return
+        self._t_end = None
         try:
             self.apply_parameters()
         except (BenchError, ValueError, KeyError) as exc:
@@ -227,10 +266,18 @@ class SlaveBase(Fmi2Slave):
         self._update_settable()
 
     def do_step(self, current_time, step_size):
+        if self._phase != PHASE_STEP:
+            return self.refuse(call_refused("fmi2DoStep", self._phase, (PHASE_STEP,)))
         if self._failed:
             return self.fail("doStep called on a failed instance (restore an FMU state or reset)")
+        first = self._t_end is None
+        msg = step_refused("fmi2DoStep", current_time, step_size,
+                           self._t_start if first else self._t_end, first)
+        if msg is not None:
+            return self.refuse(msg)
         try:
             self.step(current_time, step_size)
+            self._t_end = current_time + step_size
             return True
         except (BenchError, ValueError) as exc:
             return self.fail(f"doStep at t = {current_time!r} s: {exc}")
@@ -238,6 +285,8 @@ class SlaveBase(Fmi2Slave):
             return self.fail(f"internal error in doStep at t = {current_time!r} s: {exc!r}")
 
     def terminate(self):
+        if self._wrong_phase("fmi2Terminate", PHASE_STEP):
+            return
         self._phase = PHASE_TERMINATED
         self._update_settable()
 
@@ -292,7 +341,7 @@ class SlaveBase(Fmi2Slave):
     def _get_fmu_state(self):
         try:
             state = {"model": type(self).__name__, "v": list(self._v), "phase": self._phase,
-                     "failed": self._failed, "t_start": self._t_start}
+                     "failed": self._failed, "t_start": self._t_start, "t_end": self._t_end}
             if self._phase >= PHASE_STEP and not self._failed:
                 state["internal"] = self.save_internal()
             return state
@@ -312,6 +361,8 @@ class SlaveBase(Fmi2Slave):
             self._v[:] = state["v"]
             self._phase = int(state["phase"])
             self._t_start = float(state["t_start"])
+            t_end = state.get("t_end")   # the next doStep continues the restored time
+            self._t_end = None if t_end is None else float(t_end)
             self._failed = bool(state["failed"])
             if "internal" in state:
                 if not was_ready or old_params != [self._v[i] for i in self._params]:

@@ -57,15 +57,15 @@ class HydraulicPlant3(PlantBase3, Fmi3SlaveBase, CoSimulation):
         self._h = h
 
     def do_step(self, current_time, step_size):
-        if self._failed or self._plant is None:
-            return self.fail("doStep on a failed or uninitialised instance")
+        if self.step_refused(current_time, step_size):
+            return False
         try:
             if step_size != self._h:
                 fs.check_positive(None, step_size=step_size)
                 self._set_h(step_size)
             self._plant.step(self._u)
             self._publish()
-            self.time = current_time + step_size
+            self.time = self._t_end = current_time + step_size
             return True
         except (fs.BenchError, ValueError) as exc:
             return self.fail(f"doStep at t = {current_time!r} s: {exc}")

@@ -15,6 +15,15 @@ event indicators.  This module holds what both have in common:
   a fatal error): bad parameters and inputs are logged with status error
   and the instance is marked failed; the status shim of build_fmus3.py
   turns the logged status into the call's return status;
+- the life cycle and time (:func:`hydroservo_fmu.call_refused`,
+  :func:`hydroservo_fmu.step_refused`), as in the FMI 2.0 FMUs: a call in
+  the wrong state of the FMI 3.0 state machine is refused with fmi3Error and
+  a message naming the call and the state; a co-simulation doStep(t, h) must
+  continue the last step with 0 < h <= MAX_STEP (1 s)
+  (:meth:`PlantBase3.step_refused`).  pythonfmu3 0.3.4 does not pass the
+  startTime of fmi3EnterInitializationMode to Python, so the first step's
+  communication point is taken as the start time (if a pythonfmu3 calls
+  ``setup_experiment``, the first step must start at that time);
 - the FMU state: every variable value plus the physics state, as a dict
   (serialised as JSON, floats round-trip).
 
@@ -65,6 +74,8 @@ class PlantBase3(Fmi3SlaveBase):
         self._pv = {}         # parameter values by name
         self._phase = PHASE_INSTANTIATED
         self._failed = False
+        self._t_start = None  # start time, when pythonfmu3 tells it (setup_experiment)
+        self._t_end = None    # end of the last doStep (None: no step yet)
         self._source = f"{type(self).__name__} '{self.instance_name}'"
 
     # --- declarations ---------------------------------------------------------
@@ -153,6 +164,34 @@ class PlantBase3(Fmi3SlaveBase):
         self._failed = True
         return False
 
+    def refuse(self, msg):
+        """Log an error for a call refused before it changed anything; returns False."""
+        self.log(f"{self._source}: {msg}", Fmi3Status.error)
+        return False
+
+    def _wrong_phase(self, call, *allowed):
+        msg = fs.call_refused(call, self._phase, allowed)
+        if msg is None:
+            return False
+        self.refuse(msg)
+        return True
+
+    def step_refused(self, t, h):
+        """True (and the refusal logged) unless fmi3DoStep(t, h) is allowed now:
+        step mode, not failed, contiguous t, 0 < h <= MAX_STEP."""
+        if self._wrong_phase("fmi3DoStep", PHASE_RUN):
+            return True
+        if self._failed or getattr(self, "_plant", True) is None:
+            self.fail("fmi3DoStep on a failed or uninitialised instance")
+            return True
+        first = self._t_end is None
+        t_end = self._t_end if not first else t if self._t_start is None else self._t_start
+        msg = fs.step_refused("fmi3DoStep", t, h, t_end, first)
+        if msg is not None:
+            self.refuse(msg)
+            return True
+        return False
+
     def _guard(self, what, fn, *args):
         """Run fn(*args); a BenchError/ValueError (or a bug) becomes a logged error."""
         try:
@@ -164,14 +203,27 @@ class PlantBase3(Fmi3SlaveBase):
         return None
 
     # --- life cycle -----------------------------------------------------------------
+    def setup_experiment(self, start_time, *args):
+        """Called by pythonfmu3 from fmi3EnterInitializationMode with startTime."""
+        if self._phase == PHASE_INSTANTIATED and math.isfinite(start_time):
+            self._t_start = float(start_time)
+            self.time = self._t_start
+
     def enter_initialization_mode(self):
+        if self._wrong_phase("fmi3EnterInitializationMode", PHASE_INSTANTIATED):
+            return
         self._phase = PHASE_INIT
 
     def exit_initialization_mode(self):
+        if self._wrong_phase("fmi3ExitInitializationMode", PHASE_INIT):
+            return
+        self._t_end = None
         self._guard("exitInitializationMode", self.build)
         self._phase = PHASE_RUN
 
     def terminate(self):
+        if self._wrong_phase("fmi3Terminate", PHASE_RUN):
+            return
         self._phase = PHASE_TERMINATED
 
     # --- values -------------------------------------------------------------------
@@ -226,7 +278,8 @@ class PlantBase3(Fmi3SlaveBase):
     def _get_fmu_state(self):
         try:
             state = {"model": type(self).__name__, "pv": dict(self._pv), "u": self._u,
-                     "time": self.time, "phase": self._phase, "failed": self._failed}
+                     "time": self.time, "phase": self._phase, "failed": self._failed,
+                     "t_start": self._t_start, "t_end": self._t_end}
             if self._phase >= PHASE_RUN and not self._failed:
                 state["internal"] = self.save_internal()
             return state
@@ -246,6 +299,9 @@ class PlantBase3(Fmi3SlaveBase):
             self.time = float(state["time"])
             self._phase = int(state["phase"])
             self._failed = bool(state["failed"])
+            self._t_start = state.get("t_start", self._t_start)
+            t_end = state.get("t_end")   # the next doStep continues the restored time
+            self._t_end = None if t_end is None else float(t_end)
             if "internal" in state:
                 if changed:
                     self.build()

@@ -41,6 +41,24 @@ change only in doStep). A controller computes u_k from the measurements at t_k i
 so the bench's loop is trajectory &rarr; controller &rarr; plant in Gauss-Seidel order with a 2 ms
 step (docs/INTERFACES.md of the bench).</p>"""
 
+_LIFECYCLE_CS = """
+<p><b>Life cycle and time.</b> The FMI {v} co-simulation state machine is enforced: instantiated
+&rarr; initialization mode &rarr; step mode &rarr; terminated (reset returns to instantiated). A
+call in the wrong state (doStep before exitInitializationMode or after terminate, a second
+enterInitializationMode, ...) returns fmi{n}Error with a message naming the call and the state,
+and changes nothing. <code>doStep(t, h)</code> must continue the last step: t equals the end of the
+previous step within 1e-9 &middot; max(1, |t|) ({first}; after a restored FMU state, at the
+restored time). The communication step size is bounded:
+<b>0 &lt; h &le; 1 s</b> (<code>MAX_STEP</code>; the bench steps with h = Ts = 2 ms). A step
+that goes backwards, skips ahead or has h outside that range is refused with fmi{n}Error before
+anything is computed; the instance stays usable.</p>"""
+
+_FIRST_STEP = {
+    False: "the first step starts at the start time of fmi2SetupExperiment",
+    True: "pythonfmu3 does not pass the startTime of fmi3EnterInitializationMode to the FMU, so "
+          "the first step's communication point is taken as the start time",
+}
+
 _CONVENTION_ME = """
 <p><b>Model Exchange.</b> The importer integrates the continuous states x, v, p1, p2; the friction
 mode (+1, -1 sliding, 0 stuck) and the end stops are handled at state events (event indicators
@@ -117,6 +135,8 @@ def index_html(model: str, md_bytes: bytes, fmi3: bool, pyfmu_floor: str) -> byt
         f"<p>{html.escape(root.get('description', ''))}</p>",
         "<h2>Equations</h2>", _EQUATIONS.get(kind, ""),
         _CONVENTION_ME if me else _CONVENTION_CS,
+        "" if me else _LIFECYCLE_CS.format(v="3.0" if fmi3 else "2.0", n=3 if fmi3 else 2,
+                                           first=_FIRST_STEP[fmi3]),
         _HOST.format(glibc="2.17 (shim)", pyfmu_floor=html.escape(pyfmu_floor)),
         "<h2>Variables</h2>", _variables_table(root, fmi3),
         "<p>Built by the hydroservo bench (fmubuild).</p></body></html>",
