@@ -549,3 +549,29 @@ def test_no_slave_is_a_clear_error():
     with pytest.raises(HilError, match=r"no DCP slave answers at 127\.0\.0\.1:\d+ "
                                        r"\(STC_register unacknowledged"):
         run_hil(get_scenario(SCENARIO), addr, duration=0.1, log=lambda m: None)
+
+
+@pytest.mark.slow
+def test_plug_in_controller_fmu_over_the_link(slave, tmp_path):
+    """`bench hil controller --controller-fmu`: the template PI controller FMU of
+    examples/ closes the loop over DCP, as it does offline (issue 15)."""
+    import sys as _sys
+
+    from bench.fmi.loop import run_fmus
+    _sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        from build_fmu import build
+    finally:
+        _sys.path.remove(str(ROOT / "examples"))
+    fmu = build(ROOT / "examples" / "pi_controller" / "PIController.py", tmp_path / "fmus")
+    n_before = len(slave.reports(0))
+    rec, rep, _ = _run(slave, duration=1.0, fmus={"controller": fmu})
+    plant = slave.reports(n_before + 1)[-1]
+    assert rep["ended"] is None and plant["ended"] == "deregistered"
+    assert len(rec) == 501 and np.ptp(rec["u"]) > 1e-3
+    off = run_fmus(SCENARIO, duration=1.0, fmus={"controller": fmu})
+    err_hil = np.max(np.abs(rec["x"] - rec["x_ref"]))
+    err_off = np.max(np.abs(off["x"] - off["x_ref"]))
+    assert err_hil < 0.02 and err_hil == pytest.approx(err_off, rel=0.2, abs=2e-4)
+    if _misses(rep, plant) == 0:   # no sample missed its window: the same numbers as offline
+        np.testing.assert_allclose(rec["u"], off["u"], rtol=1e-9, atol=1e-12)

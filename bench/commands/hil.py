@@ -75,6 +75,11 @@ def add_arguments(p):
     g.add_argument("--out", default="out/hil", metavar="DIR",
                    help="output directory (trace.csv, timing.txt, lateness.png; default out/hil)")
     g.add_argument("--controller", choices=["nonlinear", "force", "p", "pd"], default=None)
+    g.add_argument("--controller-fmu", default=None, metavar="MY.fmu",
+                   help="your controller FMU instead of the bench's (variable contract: "
+                        "docs/INTERFACES.md)")
+    g.add_argument("--map", action="append", default=[], metavar="OURS=THEIRS", dest="maps",
+                   help="connect the contract variable OURS to your controller FMU's THEIRS; repeatable")
     g.add_argument("--friction", choices=["none", "coulomb", "table"], default=None)
     g.add_argument("--rig", default=None, help="nominal rig TOML (default: shipped nominal)")
     g.add_argument("--slave-description", default=None,
@@ -205,8 +210,11 @@ def run_controller(args):
     plant = _addr(args.plant, "--plant")
     bind = _addr(args.bind or "127.0.0.1:0", "--bind")
     scenario = get_scenario(args.scenario)
+    from bench.experiment.options import plugin_fmus
+    fmus, maps = plugin_fmus(args)
     try:
         rec, report = run_hil(scenario, plant, out=args.out, duration=args.duration,
+                              fmus=fmus, maps=maps,
                               controller=args.controller, friction=args.friction, rig=args.rig,
                               fmu_dir=args.fmu_dir, backend=args.backend, bind=bind,
                               timeout=args.timeout,

@@ -81,15 +81,19 @@ class FmuControllerSide:
 
     backend = "fmu"
 
-    def __init__(self, exp, fmu_dir=None):
+    def __init__(self, exp, fmu_dir=None, fmus=None, maps=None):
         from bench.experiment.experiment import CONTROLLER_IO
-        from bench.fmi.loop import TRAJ_OUTPUTS, open_units
+        from bench.fmi import contract
+        from bench.fmi.loop import TRAJ_OUTPUTS, _by_model, open_units
         self.exp = exp
-        # the same set-up as the offline loop (parameters from the experiment's slots)
-        units = open_units(exp, ("Trajectory", exp.controller_fmu), fmu_dir, suffix="_hil")
+        # the same set-up as the offline loop (parameters from the experiment's slots);
+        # fmus/maps: a plug-in controller FMU ({"controller": path}, docs/INTERFACES.md)
+        units = open_units(exp, ("Trajectory", exp.controller_fmu), fmu_dir, suffix="_hil",
+                           fmus=_by_model(exp, fmus), maps=_by_model(exp, maps))
         self.traj, self.ctrl = units["Trajectory"], units[exp.controller_fmu]
         self.units = [self.traj, self.ctrl]
-        ins, outs = CONTROLLER_IO[exp.controller_fmu]
+        ins, outs = (contract.controller_io(self.ctrl) if self.ctrl.plug_in
+                     else CONTROLLER_IO[exp.controller_fmu])
         self.ref_names = tuple(TRAJ_OUTPUTS)
         self.out_names = tuple(outs)
         self.columns = ("time", "u", "x", "p1", "p2", "v", "F") + self.ref_names + \
@@ -674,13 +678,17 @@ def format_report(r):
 def run_hil(scenario, plant, out=None, duration=None, controller=None, friction=None, rig=None,
             fmu_dir=None, backend="fmu", bind=("127.0.0.1", 0), timeout=2.0,
             window=DEFAULT_WINDOW, faults=None, slave_description=None, log=log_stderr,
-            mute_after=None, spin_ns=None):
+            mute_after=None, spin_ns=None, fmus=None, maps=None):
     """One HIL run; returns (Record, report).  Writes the trace and the
-    timing report into ``out`` if given (also after a peer vanished)."""
+    timing report into ``out`` if given (also after a peer vanished).
+    ``fmus``/``maps``: a plug-in controller FMU (``{"controller": path}``, FMU backend)."""
     from bench.experiment.experiment import Record, experiment
     exp = experiment(scenario, rig, controller, friction, duration)
     descs = slave_descriptions(fmu_dir, backend, slave_description)
-    side = (CoreControllerSide if backend == "core" else FmuControllerSide)(exp, fmu_dir)
+    if fmus and fmus.get("controller") and backend == "core":
+        raise HilError("hil controller: --controller-fmu needs --backend fmu")
+    side = (CoreControllerSide(exp, fmu_dir) if backend == "core"
+            else FmuControllerSide(exp, fmu_dir, fmus=fmus, maps=maps))
     master = HilMaster(exp, side, plant, bind, timeout, window, faults, log,
                        mute_after=mute_after, spin_ns=spin_ns)
     try:
