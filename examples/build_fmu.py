@@ -2,13 +2,15 @@
 
     python examples/build_fmu.py examples/pi_controller/PIController.py [--out build/examples]
 
-The FMU is built by pythonfmu's builder (the layer under the bench's own
-build package, fmubuild), in a child process so that no FMU code is loaded
-into the caller.  The FMU is named after the script's class (the file name
-by convention).  Returns / prints the path of the .fmu.
+The same machinery as the bench's own FMUs (``python build_fmus.py --script
+SCRIPT``, the package fmubuild): the status shim (the FMU finds libpython
+itself, errors are statuses with messages), the model-description fixes,
+documentation/index.html and fmpy's validation.  The build runs in a child
+process so that no FMU code is loaded into the caller.  The FMU is named after
+the script's class (the file name by convention).  Returns / prints the path
+of the .fmu.
 """
 import argparse
-import subprocess
 import sys
 from pathlib import Path
 
@@ -26,13 +28,13 @@ def build(script, out=DEFAULT_OUT) -> Path:
     out : path
         The output folder.
     """
+    import fmubuild
     script, out = Path(script).resolve(), Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    res = subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(script),
-                          "-d", str(out)], capture_output=True, text=True)
+    problems = fmubuild.build(out=out, quiet=True, scripts=[script])
     fmu = out / f"{script.stem}.fmu"
-    if res.returncode != 0 or not fmu.is_file():
-        raise RuntimeError(f"pythonfmu build of {script} failed:\n{res.stdout}{res.stderr}")
+    if problems.get(script.stem) or not fmu.is_file():
+        raise RuntimeError(f"build of {script} failed: {problems.get(script.stem, 'no FMU written')}")
     return fmu
 
 

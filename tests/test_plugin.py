@@ -98,6 +98,32 @@ def test_template_pi_controller_runs_against_the_plant(pi_fmu, fmu_dir):
     assert np.max(np.abs(e[rec["time"] >= 0.5])) < 0.01  # it tracks (PI, 2 Hz, 10 mm)
 
 
+def test_template_is_built_by_the_bench_machinery(pi_fmu, tmp_path):
+    """The template FMU goes through fmubuild (issue 15): the status shim in front of
+    pythonfmu's library, documentation/index.html, a model description that fmpy
+    validates; and a plain C host runs it with no LD_PRELOAD or PYTHONPATH."""
+    import zipfile
+
+    from fmpy.validation import validate_fmu
+    with zipfile.ZipFile(pi_fmu) as z:
+        names = set(z.namelist())
+        doc = z.read("documentation/index.html").decode()
+    assert {"binaries/linux64/PIController.so", "binaries/linux64/pythonfmu-export.so",
+            "resources/BUILD_DIGEST.txt"} <= names
+    assert "PIController" in doc and "user's pythonfmu script" in doc and "Life cycle" not in doc
+    assert validate_fmu(str(pi_fmu)) == []
+    from interop import tool
+    fmusim = tool("fmusim")
+    out = tmp_path / "pi.csv"
+    proc = subprocess.run(["env", "-i", "PATH=/usr/bin:/bin", str(fmusim), "--interface-type", "cs",
+                           "--stop-time", "0.01", "--output-interval", "0.002", "--start-value", "x_ref",
+                           "0.6", "--start-value", "x", "0.5", "--output-file", str(out), str(pi_fmu)],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    rows = out.read_text().splitlines()
+    assert rows[0] == '"time","u"' and float(rows[2].split(",")[1]) == 1.0   # 25 * 0.1 m, saturated
+
+
 def test_third_party_fmu_with_map_and_set_through_the_cli(third_party_fmu, fmu_dir, tmp_path):
     proc = _bench("run", "position_sine_2hz", "--duration", "1", "--no-plot", "--out", tmp_path,
                   "--controller-fmu", third_party_fmu, "--map", "x=pos", "--map", "x_ref=target",

@@ -17,6 +17,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 from .digest import built_digest, is_fresh, source_digest
 from .paths import DEFAULT_OUT, FMI2_MODELS, FMI3_MODELS, MODELS, OPTIONAL_MODELS, ROOT, SRC, generation
@@ -61,7 +62,7 @@ def stale(models=None, out=DEFAULT_OUT) -> list:
     return [m for m in models if not is_fresh(m, out)]
 
 
-def build(models=None, out=DEFAULT_OUT, quiet: bool = False, if_stale: bool = False) -> dict:
+def build(models=None, out=DEFAULT_OUT, quiet: bool = False, if_stale: bool = False, scripts=()) -> dict:
     """Build FMUs in a child process; returns {model: [validation problems]}.
 
     A child process, because pythonfmu's builders import the FMU scripts by
@@ -78,6 +79,9 @@ def build(models=None, out=DEFAULT_OUT, quiet: bool = False, if_stale: bool = Fa
         No progress output.
     if_stale : bool
         Build only the models whose FMU is missing or stale.
+    scripts : sequence of path
+        A user's own pythonfmu (FMI 2.0) scripts to build the same way (only
+        these when ``models`` is not given).
     """
     cmd = [sys.executable, "-m", "fmubuild", "--out", str(out), "--json"]
     if quiet:
@@ -85,6 +89,8 @@ def build(models=None, out=DEFAULT_OUT, quiet: bool = False, if_stale: bool = Fa
     if if_stale:
         cmd.append("--if-stale")
     cmd += list(models or [])
+    for script in scripts:
+        cmd += ["--script", str(Path(script).resolve())]
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(SRC)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
     proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, cwd=str(ROOT), env=env)

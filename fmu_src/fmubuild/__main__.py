@@ -30,11 +30,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default build/fmus)")
     ap.add_argument("--if-stale", action="store_true",
                     help="build only FMUs whose recorded source digest differs from the sources")
+    ap.add_argument("--script", action="append", default=[], metavar="MyFmu.py",
+                    help="also build a pythonfmu (FMI 2.0) script of your own, e.g. "
+                         "examples/pi_controller/PIController.py; repeatable")
     ap.add_argument("-q", "--quiet", action="store_true")
     ap.add_argument("--json", action="store_true",
                     help="print {model: [problems]} as JSON on the last line (for fmubuild.build())")
     args = ap.parse_args(argv)
-    models = args.models or default_models()
+    models = args.models or ([] if args.script else default_models())
     for m in models:
         try:
             gen = generation(m)
@@ -48,7 +51,11 @@ def main(argv=None) -> int:
         if fresh and not args.quiet:
             print(f"up to date: {', '.join(fresh)}")
     from .build import build_here
-    results = build_here(models, args.out, args.quiet) if models else {}
+    try:
+        results = build_here(models, args.out, args.quiet, args.script) if models or args.script else {}
+    except (OSError, ValueError) as exc:
+        print(f"build_fmus: {exc}", file=sys.stderr)
+        return 2
     if models:
         _warm_cache(args.quiet)
     if args.json:

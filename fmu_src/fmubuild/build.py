@@ -26,7 +26,7 @@ from . import docs, modeldesc, shim
 from .digest import source_digest
 from .paths import COMMON, FMI2, FMI3, PACKAGE, ROOT, generation, script_of
 
-__all__ = ["build_here", "glibc_floor"]
+__all__ = ["build_here", "glibc_floor", "user_script_digest"]
 
 FMI2_PLATFORMS = {"linux64": ("pythonfmu-export.so", False), "win64": ("pythonfmu-export.dll", True)}
 FMI3_PLATFORMS = {"x86_64-linux": ("pythonfmu3-export.so", False),
@@ -53,9 +53,16 @@ def glibc_floor(data: bytes) -> str:
     return ", ".join(f"{k.rstrip('_')} {'.'.join(map(str, v))}" for k, v in sorted(best.items()))
 
 
-def _stage(model, tmp):
+def _stage(model, tmp, user_script=None):
+    """A folder with the FMU script and the files it runs with.  A user's script
+    (``user_script``) goes in alone: the FMU carries what the script imports
+    from pythonfmu, nothing of the bench."""
     stage = Path(tmp) / model
     stage.mkdir()
+    script = stage / f"{model}.py"
+    if user_script is not None:
+        shutil.copy2(user_script, script)
+        return stage, script, []
     pkg = stage / "hydroservo"
     shutil.copytree(PACKAGE, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     gen = generation(model)
@@ -64,12 +71,27 @@ def _stage(model, tmp):
     for f in (glue, COMMON):
         shutil.copy2(f, stage / f.name)
         files.append(stage / f.name)
-    script = stage / f"{model}.py"
     shutil.copy2(script_of(model), script)
     return stage, script, files
 
 
-def _postprocess(fmu, model, gen, shims, floors_out):
+def user_script_digest(script) -> str:
+    """SHA-256 of a user's FMU script and the pythonfmu version (recorded in the FMU).
+
+    Parameters
+    ----------
+    script : path
+        The pythonfmu script.
+    """
+    import hashlib
+
+    import pythonfmu
+    h = hashlib.sha256(Path(script).read_bytes())
+    h.update(pythonfmu.__version__.encode())
+    return h.hexdigest()
+
+
+def _postprocess(fmu, model, gen, shims, floors_out, digest=None, strict=True):
     """Rewrite the model description, install the shims, add the documentation."""
     platforms = FMI3_PLATFORMS if gen == 3 else FMI2_PLATFORMS
     buf = io.BytesIO()
@@ -77,7 +99,7 @@ def _postprocess(fmu, model, gen, shims, floors_out):
     with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zout:
         names = zin.namelist()
         md = zin.read("modelDescription.xml")
-        md, notes = modeldesc.rewrite_fmi3(md, model) if gen == 3 else modeldesc.rewrite_fmi2(md)
+        md, notes = modeldesc.rewrite_fmi3(md, model) if gen == 3 else modeldesc.rewrite_fmi2(md, strict)
         linux = next(p for p, (_, win) in platforms.items() if not win)
         if f"binaries/{linux}/{model}.so" not in names:
             raise RuntimeError(f"{fmu}: no binaries/{linux}/{model}.so (pythonfmu layout changed?)")
@@ -95,8 +117,9 @@ def _postprocess(fmu, model, gen, shims, floors_out):
             zout.writestr(name, data)
         floor = floors_out[-1] if floors_out else "unknown"
         zout.writestr("documentation/index.html",
-                      docs.index_html(model, md, gen == 3, f"{floor} (pythonfmu's binary, unchanged)"))
-        zout.writestr("resources/BUILD_DIGEST.txt", source_digest(model))
+                      docs.index_html(model, md, gen == 3, f"{floor} (pythonfmu's binary, unchanged)",
+                                     user=not strict))
+        zout.writestr("resources/BUILD_DIGEST.txt", digest or source_digest(model))
     fmu.write_bytes(buf.getvalue())
     return notes
 
@@ -142,7 +165,7 @@ def _compile_shims(gen, tmp, quiet):
     return out
 
 
-def build_here(models, out, quiet=False):
+def build_here(models, out, quiet=False, scripts=()):
     """Build, post-process and validate the FMUs in this process; {model: problems}.
 
     Parameters
@@ -153,7 +176,18 @@ def build_here(models, out, quiet=False):
         The output folder.
     quiet : bool
         No progress lines.
+    scripts : sequence of path
+        A user's own pythonfmu (FMI 2.0) scripts, built by the same machinery
+        (status shim, model-description fixes, documentation, validation); the
+        FMU is named after the file, whose class must have the same name.
     """
+    scripts = {Path(s).stem: Path(s).resolve() for s in scripts}
+    for path in scripts.values():
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such FMU script")
+        if "pythonfmu3" in path.read_text(encoding="utf-8", errors="replace"):
+            raise ValueError(f"{path}: a user's script must be an FMI 2.0 (pythonfmu) script")
+    models = list(models) + [m for m in scripts if m not in models]
     import hydroservo  # noqa: F401  the installed core, before any staged copy
     from fmpy.validation import validate_fmu
     out = Path(out)
@@ -163,7 +197,7 @@ def build_here(models, out, quiet=False):
         shims = {}
         for model in models:
             t0 = time.perf_counter()
-            gen = generation(model)
+            gen = 2 if model in scripts else generation(model)
             if gen not in shims:
                 shims[gen] = _compile_shims(gen, tmp, quiet)
             if gen == 3:
@@ -172,10 +206,11 @@ def build_here(models, out, quiet=False):
             else:
                 from pythonfmu import FmuBuilder
                 options = modeldesc.FMI2_OPTIONS
-            stage, script, files = _stage(model, tmp)
+            stage, script, files = _stage(model, tmp, scripts.get(model))
             built = Path(FmuBuilder.build_FMU(script, dest=stage, project_files=files, **options))
             floors = []
-            notes = _postprocess(built, model, gen, shims[gen], floors)
+            digest = user_script_digest(scripts[model]) if model in scripts else None
+            notes = _postprocess(built, model, gen, shims[gen], floors, digest, strict=model not in scripts)
             dest = out / f"{model}.fmu"
             # a name of this process's own: builds of the same folder may run at once
             tmp_dest = dest.with_name(f".{dest.name}.{os.getpid()}.part")

@@ -108,7 +108,7 @@ def _variables_table(md_root, fmi3):
     return "\n".join(out)
 
 
-def index_html(model: str, md_bytes: bytes, fmi3: bool, pyfmu_floor: str) -> bytes:
+def index_html(model: str, md_bytes: bytes, fmi3: bool, pyfmu_floor: str, user: bool = False) -> bytes:
     """The documentation page of an FMU from its final model description.
 
     Parameters
@@ -121,6 +121,10 @@ def index_html(model: str, md_bytes: bytes, fmi3: bool, pyfmu_floor: str) -> byt
         True for an FMI 3.0 FMU.
     pyfmu_floor : str
         The platform floor of the bundled pythonfmu library, as text.
+    user : bool
+        A user's own script (not one of the bench's FMUs): no equations, no
+        claims about the bench's life-cycle checks, only the host requirements
+        and the variables.
     """
     root = ET.fromstring(md_bytes)
     me = root.find("ModelExchange") is not None
@@ -133,10 +137,12 @@ def index_html(model: str, md_bytes: bytes, fmi3: bool, pyfmu_floor: str) -> byt
         f"<h1>{html.escape(model)} (FMI {'3.0' if fmi3 else '2.0'} "
         f"{'Model Exchange' if me else 'co-simulation'})</h1>",
         f"<p>{html.escape(root.get('description', ''))}</p>",
-        "<h2>Equations</h2>", _EQUATIONS.get(kind, ""),
-        _CONVENTION_ME if me else _CONVENTION_CS,
-        "" if me else _LIFECYCLE_CS.format(v="3.0" if fmi3 else "2.0", n=3 if fmi3 else 2,
-                                           first=_FIRST_STEP[fmi3]),
+        *(["<p>Built from a user's pythonfmu script by the bench's build machinery: its "
+            "equations, conventions and state checks are the script's own.</p>"] if user else
+          ["<h2>Equations</h2>", _EQUATIONS.get(kind, ""),
+           _CONVENTION_ME if me else _CONVENTION_CS,
+           "" if me else _LIFECYCLE_CS.format(v="3.0" if fmi3 else "2.0", n=3 if fmi3 else 2,
+                                              first=_FIRST_STEP[fmi3])]),
         _HOST.format(glibc="2.17 (shim)", pyfmu_floor=html.escape(pyfmu_floor)),
         "<h2>Variables</h2>", _variables_table(root, fmi3),
         "<p>Built by the hydroservo bench (fmubuild).</p></body></html>",

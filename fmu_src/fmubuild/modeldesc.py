@@ -28,13 +28,17 @@ def _text(root):
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8") + b"\n"
 
 
-def rewrite_fmi2(xml_bytes: bytes):
+def rewrite_fmi2(xml_bytes: bytes, strict: bool = True):
     """The fixed FMI 2 modelDescription.xml (bytes) and a list of what was changed.
 
     Parameters
     ----------
     xml_bytes : bytes
         pythonfmu's modelDescription.xml.
+    strict : bool
+        Refuse a variable without description or a Real without unit (the
+        bench's FMUs); False for a user's script (stock pythonfmu writes no
+        units): such variables are listed in the notes instead.
     """
     root = ET.fromstring(xml_bytes)
     notes = []
@@ -53,15 +57,18 @@ def rewrite_fmi2(xml_bytes: bytes):
             sv.set("variability", fixed)
             notes.append(f"{sv.get('name')}: variability {fixed}")
         if not sv.get("description"):
-            raise ValueError(f"variable {sv.get('name')} has no description")
+            if strict:
+                raise ValueError(f"variable {sv.get('name')} has no description")
+            notes.append(f"{sv.get('name')}: no description")
         if typ.tag == "Real":
             unit = typ.get("unit")
-            if not unit:
+            if not unit and strict:
                 raise ValueError(f"Real variable {sv.get('name')} has no unit")
-            if unit not in units:
+            if unit and unit not in units:
                 units.append(unit)
-    ud = unit_definitions(root, units)  # right after CoSimulation (schema order)
-    root.insert(list(root).index(cs) + 1, ud)
+    if units:  # (a user's script may declare none: no empty UnitDefinitions)
+        ud = unit_definitions(root, units)  # right after CoSimulation (schema order)
+        root.insert(list(root).index(cs) + 1, ud)
     ms = root.find("ModelStructure")
     root.remove(ms)
     ms = ET.SubElement(root, "ModelStructure")
