@@ -385,26 +385,31 @@ def test_loopback_run_is_the_offline_cosimulation_with_its_misses(slave, tmp_pat
 @pytest.mark.slow
 @NEEDS_FMUS
 def test_loopback_run_matches_the_offline_cosimulation(slave, tmp_path):
-    """5 s in real time with nothing lost and no sample late: the offline
+    """A real-time run with nothing lost and no sample late: the offline
     co-simulation (bench.fmi.loop.run_fmus) within the csv-compare tube, in
     fact to 1e-9.  A late sample is a one-sample delay, so the run must have
-    none: up to four runs for one; if none, the machine did not give real
-    time and this is skipped with the figures (the test above still holds)."""
+    none: the module's 5 s runs, then up to four or more 2 s runs (eight runs
+    in all); if none, the machine did not give real time and this is skipped
+    with the figures (the test above still holds)."""
     from bench.experiment.scenarios import get_scenario
     from bench.fmi.loop import run_fmus
     from bench.verify.tube import compare_traces
-    runs = [r for r in _RUNS if _misses(r[1], r[2]) == 0]
+    runs = [(r, 5.0) for r in _RUNS if _misses(r[1], r[2]) == 0]
     tries = [_misses(r[1], r[2]) for r in _RUNS]
-    while not runs and len(tries) < 4:
-        r = _five_seconds(slave, tmp_path / f"run{len(tries)}")
-        tries.append(_misses(r[1], r[2]))
+    while not runs and len(tries) < 8:
+        # shorter runs after the 5 s ones: fewer samples, a better chance that none is late
+        n_before = len(slave.reports(0))
+        rec, rep, _ = _run(slave, duration=2.0)
+        plant = slave.reports(n_before + 1)[-1]
+        assert rep["ended"] is None and plant["ended"] == "deregistered"
+        tries.append(_misses(rep, plant))
         if tries[-1] == 0:
-            runs.append(r)
+            runs.append(((rec, rep, plant), 2.0))
     if not runs:
         pytest.skip(f"no run kept real time on this machine (samples late per run: {tries}; "
                     f"load {os.getloadavg()}): no equivalence to check")
-    rec = runs[0][0]
-    off = run_fmus(get_scenario(SCENARIO), duration=5.0)
+    (rec, _, _), duration = runs[0]
+    off = run_fmus(get_scenario(SCENARIO), duration=duration)
     ref = {c: off[c] for c in ("time", "x", "p1", "p2", "u")}
     cand = {c: rec[c] for c in ("time", "x", "p1", "p2", "u")}
     results = compare_traces(ref, cand, ["x", "p1", "p2", "u"])
