@@ -5,13 +5,16 @@ __all__ = ["SRC", "ROOT", "PACKAGE", "COMMON", "FMI2", "FMI3", "SHIM_DIR", "DEFA
            "FMI2_MODELS", "FMI3_MODELS", "OPTIONAL_MODELS", "MODELS", "script_of", "generation"]
 
 HERE = Path(__file__).resolve().parent
-#: fmu_src/: the core, the FMI glue and the FMU scripts.
+#: fmu_src/ of a checkout or an editable install: the core, the FMI glue and the FMU
+#: scripts; in an installed wheel, site-packages (the core) with the scripts and the
+#: glue under fmubuild/sources/ (pyproject.toml's package-dir).
 SRC = HERE.parent
 ROOT = SRC.parent
 PACKAGE = SRC / "hydroservo"
-COMMON = SRC / "common" / "hydroservo_fmu.py"
-FMI2 = SRC / "fmi2"
-FMI3 = SRC / "fmi3"
+_SCRIPTS = SRC if (SRC / "fmi2").is_dir() else HERE / "sources"
+COMMON = _SCRIPTS / "common" / "hydroservo_fmu.py"
+FMI2 = _SCRIPTS / "fmi2"
+FMI3 = _SCRIPTS / "fmi3"
 SHIM_DIR = HERE / "c"
 DEFAULT_OUT = ROOT / "build" / "fmus"
 
