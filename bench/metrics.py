@@ -59,6 +59,12 @@ def _window(t, t_start=None, t_stop=None):
     return mask
 
 
+def _windowed(e, t, t_start):
+    """``e`` as floats, restricted to t >= t_start when the times are given."""
+    e = np.asarray(e, dtype=float)
+    return e if t is None else e[_window(t, t_start)]
+
+
 def peak_error(e, t=None, t_start=None) -> float:
     """max |e| over the samples with t >= t_start (all samples without t).
 
@@ -71,9 +77,7 @@ def peak_error(e, t=None, t_start=None) -> float:
     t_start : float, optional
         Leave out the samples before it, s.
     """
-    e = np.asarray(e, dtype=float)
-    if t is not None:
-        e = e[_window(t, t_start)]
+    e = _windowed(e, t, t_start)
     return float(np.max(np.abs(e))) if e.size else math.nan
 
 
@@ -89,9 +93,7 @@ def rms_error(e, t=None, t_start=None) -> float:
     t_start : float, optional
         Leave out the samples before it, s.
     """
-    e = np.asarray(e, dtype=float)
-    if t is not None:
-        e = e[_window(t, t_start)]
+    e = _windowed(e, t, t_start)
     return float(np.sqrt(np.mean(e * e))) if e.size else math.nan
 
 
