@@ -92,7 +92,12 @@ EFFECTS = {e.name: e for e in (
     Effect("stiction", "Stribeck friction above the Coulomb level, asymmetric (Fig. 6)", (
         _p("ratio_pos", "1", 2.2, 1.5, 2.5, "breakaway / Coulomb friction moving in +x", 1.0, 4.0),
         _p("ratio_neg", "1", 1.5, 1.2, 2.5, "breakaway / Coulomb friction moving in -x", 1.0, 4.0),
-        _p("v_s", "m/s", 0.01, 0.003, 0.03, "Stribeck velocity", 0.001, 0.08))),
+        _p("v_s", "m/s", 0.01, 0.003, 0.03, "Stribeck velocity", 0.001, 0.08),
+        # LuGre pre-sliding (0: Karnopp sticking); the blind test draws half its stiction rigs with it
+        _p("sigma0", "N/m", 0.0, 0.0, 1e7, "LuGre bristle stiffness (0: no pre-sliding, Karnopp sticking)",
+           0.0, 1e8),
+        _p("zeta_b", "1", 0.5, 0.3, 1.0, "LuGre bristle damping, share of critical 2*sqrt(sigma0*m)",
+           0.0, 3.0))),
     Effect("leakage", "internal leakage across the piston, q = C (p1 - p2)", (
         _p("C", "m3/(s.Pa)", 1e-12, 1e-13, 5e-12, "leakage coefficient", 1e-15, 3e-11),)),
     Effect("valve_deadband", "overlapped valve: no flow for |u| below the overlap", (
@@ -276,6 +281,8 @@ def apply_effects(P, effects):
             P[prm.FS_POS] = e["ratio_pos"] * P[prm.FC_POS]
             P[prm.FS_NEG] = e["ratio_neg"] * P[prm.FC_NEG]
             P[prm.V_STRIBECK] = e["v_s"]
+            P[prm.LUGRE_SIGMA0] = e.get("sigma0", 0.0)
+            P[prm.LUGRE_SIGMA1] = e.get("zeta_b", 0.5) * 2.0 * math.sqrt(P[prm.LUGRE_SIGMA0] * P[prm.MASS])
         elif name == "leakage":
             P[prm.LEAK_C] = e["C"]
         elif name == "valve_deadband":
@@ -345,12 +352,15 @@ class RigEmulator:
 
     def initial_state(self, y4):
         """Full-length state from (x, v, p1, p2), lines at chamber pressure."""
-        from hydroservo.plant import LINE1, LINE2, state_size
+        from hydroservo.friction import presliding_state
+        from hydroservo.plant import LINE1, LINE2, fluid_force, state_size
         y = np.zeros(state_size(self.P))
         y[:4] = y4
-        if y.shape[0] > LINE1:
+        if self.P[prm.LINE_F] > 0.0:
             y[LINE1:LINE1 + prm.LINE_SEGMENTS] = y4[2]
             y[LINE2:LINE2 + prm.LINE_SEGMENTS] = y4[3]
+        if self.P[prm.LUGRE_SIGMA0] > 0.0:
+            y[-1] = presliding_state(self.P, y4[1], fluid_force(y, self.P))
         return y
 
     def run(self, scenario, controller=None, friction=None, model=None, duration=None):

@@ -47,6 +47,8 @@ WEAK_STRENGTHS = (0.25, 0.5, 0.75)
 #: effect parameters drawn log-uniformly (they span decades)
 _LOG = {("leakage", "C")}
 #: parameter_error: magnitudes drawn away from the tolerance band
+#: stiction: bristle stiffness range of the LuGre rigs (N/m)
+LUGRE_SIGMA0 = (1e6, 1e7)
 _PARAM_ERROR = {"c_scale": (0.12, 0.35), "beta_scale": (0.12, 0.35), "c_skew": (0.0, 0.15)}
 #: classes combined in two-effect cases (parameter_error is everywhere as tolerance already)
 _PAIRABLE = ("valve_dynamics", "line_dynamics", "stiction", "leakage", "valve_deadband",
@@ -70,6 +72,10 @@ def draw_effect(name, rng, strength=1.0):
                 params[p.name] = 1.0
         elif p.lo == p.hi or (name == "valve_dynamics" and p.name == "rate"):
             params[p.name] = p.default
+        elif name == "stiction" and p.name == "sigma0":
+            # half the stiction rigs have LuGre pre-sliding (bristle stiffness 1e6..1e7 N/m), half stick
+            params[p.name] = (0.0 if rng.random() < 0.5
+                              else float(math.exp(rng.uniform(math.log(LUGRE_SIGMA0[0]), math.log(LUGRE_SIGMA0[1])))))
         elif (name, p.name) in _LOG:
             params[p.name] = float(math.exp(rng.uniform(math.log(p.lo), math.log(p.hi))))
         elif name == "sensor_delay":

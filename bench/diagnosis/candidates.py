@@ -121,6 +121,7 @@ class Candidate:
     effect: str = ""       # the effect class it stands for (default: its name)
     iterations: int = 3    # Gauss-Newton iterations of the screening fit
     reset: tuple = ()      # recalibration parameters restarted from nominal (they absorb the effect)
+    presliding: bool = False  # LuGre: each window's start bristle deflection is a nuisance (projected out)
 
     @property
     def effect_class(self):
@@ -152,6 +153,11 @@ def _set_effect(P, effect, values):
         rp, rn, vs, vsm = values
         P[prm.FS_POS], P[prm.FS_NEG], P[prm.V_STRIBECK] = rp * fcp, rn * fcn, vs
         P[prm.V_SMOOTH] = vsm
+    elif effect == "stiction_lugre":
+        rp, rn, vs, s0, zb = values
+        P[prm.FS_POS], P[prm.FS_NEG], P[prm.V_STRIBECK] = rp * fcp, rn * fcn, vs
+        P[prm.LUGRE_SIGMA0] = s0
+        P[prm.LUGRE_SIGMA1] = zb * 2.0 * math.sqrt(s0 * P[prm.MASS])
     elif effect == "leakage":
         P[prm.LEAK_C] = values[0]
     elif effect == "valve_deadband":
@@ -206,6 +212,17 @@ EFFECT_CANDIDATES = (
         Free("v_smooth", "m/s", 2e-4, 0.02, 0.002, log=True)),
         grid=((1.0, 1.0, 0.01, 0.001), (1.5, 1.5, 0.01, 0.001), (2.0, 1.5, 0.01, 0.003),
               (1.5, 1.5, 0.02, 0.0005)), effect="stiction", reset=("coulomb_pos", "coulomb_neg")),
+    Candidate("stiction_lugre", "Stribeck friction with LuGre pre-sliding (bristle stiffness and "
+              "damping), by direction", (
+        _eff("stiction", "ratio_pos", 1.5),
+        _eff("stiction", "ratio_neg", 1.5),
+        _eff("stiction", "v_s", 0.01, log=True),
+        # the bristle stiffness the candidate's RK4 sub-step resolves at the rig's speeds
+        _eff("stiction", "sigma0", 3e6, log=True, lo=3e5, hi=1.5e7),
+        _eff("stiction", "zeta_b", 0.5, log=True, lo=0.05, hi=2.0)),
+        grid=((1.5, 1.5, 0.01, 1e6, 0.5), (1.5, 1.5, 0.01, 5e6, 0.5), (2.0, 1.5, 0.005, 3e6, 0.7),
+              (1.2, 1.2, 0.02, 3e6, 0.3)),
+        n_sub=8, effect="stiction", reset=("coulomb_pos", "coulomb_neg"), presliding=True),
     Candidate("leakage", "internal leakage across the piston", (
         _eff("leakage", "C", 1e-13, log=True),),
         grid=((1e-14,), (3e-13,), (2e-12,))),
@@ -247,6 +264,10 @@ class Model:
     @property
     def n_sub(self):
         return max([NOMINAL.n_sub] + [c.n_sub for c in self.candidates])
+
+    @property
+    def presliding(self):
+        return any(c.presliding for c in self.candidates)
 
     def free(self, recal):
         out = list(recal)

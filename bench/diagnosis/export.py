@@ -33,7 +33,7 @@ def effect_settings(result):
             elif p.name == "rate":
                 vals[p.name] = 0.0
         if eff == "stiction":
-            vals = {k: vals[k] for k in ("ratio_pos", "ratio_neg", "v_s") if k in vals}
+            vals = {k: vals[k] for k in ("ratio_pos", "ratio_neg", "v_s", "sigma0", "zeta_b") if k in vals}
         if eff == "entrained_air" and "kappa" in vals:
             vals["kappa"] = float(min(max(vals["kappa"], EFFECTS[eff].spec("kappa").hard_lo),
                                       EFFECTS[eff].spec("kappa").hard_hi))

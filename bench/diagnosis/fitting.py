@@ -25,9 +25,10 @@ Two fits:
 from dataclasses import dataclass, field
 
 import numpy as np
+from hydroservo import parameters as prm
 
 from .candidates import N_RECAL, Model
-from .replay import basis, predict, project_q, residuals
+from .replay import DZ_FORCE, basis, predict, project_extra, project_q, residuals
 
 __all__ = ["Problem", "Fit", "refine", "screen", "evaluate"]
 
@@ -55,9 +56,20 @@ class Problem:
         free = model.free(self.recal)
         Ps = np.stack([model.plant_vector(self.P0, values(free, z)) for z in Z])
         self.replays += len(Z)
-        pred = predict(self.win, Ps, [model.delay] * len(Z), model.n_sub)
+        delays = [model.delay] * len(Z)
+        pred = predict(self.win, Ps, delays, model.n_sub)
         r = residuals(self.win, pred)
-        return (project_q(r, self.Q) if self.Q is not None else r).reshape(len(Z), -1)
+        if self.Q is not None:
+            r = project_q(r, self.Q)
+        if model.presliding:
+            # the start bristle deflection is not measured: its direction is projected out too
+            dz = DZ_FORCE / Ps[:, prm.LUGRE_SIGMA0]
+            d = residuals(self.win, predict(self.win, Ps, delays, model.n_sub, dz0=dz))
+            if self.Q is not None:
+                d = project_q(d, self.Q)
+            r = project_extra(r, d - r)
+            self.replays += len(Z)
+        return r.reshape(len(Z), -1)
 
     def prior_terms(self, free, z):
         """(gradient scale vector W (n,), centre z0 (n,)) of the prior (W = 0: flat)."""

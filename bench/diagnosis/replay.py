@@ -6,6 +6,7 @@ The commands are the recorded ones, held over each sample as on the rig
 """
 import numpy as np
 from hydroservo import parameters as prm
+from hydroservo.friction import presliding_state, sticks
 from hydroservo.plant import LINE1, LINE2, replay, state_size
 
 from .windows import BURN_IN
@@ -15,8 +16,12 @@ SIGMA_X = 1.0e-4   # m
 SIGMA_P = 3.0e4    # Pa
 
 
-def initial_states(win, P, delay=0):
-    """(y0, mode0) of every window for plant vector P (state size of P)."""
+def initial_states(win, P, delay=0, dz0=0.0):
+    """(y0, mode0) of every window for plant vector P (state size of P).
+
+    With LuGre friction the start deflection z0 is the steady or balancing
+    one (:func:`hydroservo.friction.presliding_state`), plus ``dz0``.
+    """
     n = state_size(P)
     K = win.K
     y = np.zeros((K, n))
@@ -28,12 +33,19 @@ def initial_states(win, P, delay=0):
     from .windows import V_REST
     mode = np.where(v > V_REST, 1, np.where(v < -V_REST, -1, 0))
     rest = mode == 0
-    mode[rest & (F > hi)] = 1
-    mode[rest & (F < lo)] = -1
-    y[mode == 0, 1] = 0.0
-    if n > 4:
+    if sticks(P):
+        mode[rest & (F > hi)] = 1
+        mode[rest & (F < lo)] = -1
+        y[mode == 0, 1] = 0.0
+    else:                                   # no sticking: at rest, the force gives the direction
+        mode[rest] = np.where(F[rest] >= 0.0, 1, -1)
+    if P[prm.SPOOL_FN] > 0.0:
         y[:, 4] = win.u[:, win.u.shape[1] - win.W - 1 - delay]  # spool at the last command
-    if n > LINE1:
+    if P[prm.LUGRE_SIGMA0] > 0.0:
+        vz = np.where(rest, 0.0, v)
+        y[:, -1] = [presliding_state(P, vk, Fk) for vk, Fk in zip(vz, F)]
+        y[:, -1] += dz0
+    if P[prm.LINE_F] > 0.0:
         y[:, LINE1:LINE1 + prm.LINE_SEGMENTS] = win.y0[:, 2:3]
         y[:, LINE2:LINE2 + prm.LINE_SEGMENTS] = win.y0[:, 3:4]
         y[:, LINE1 + prm.LINE_SEGMENTS:LINE2] = (P[prm.A1] * y[:, 1])[:, None]
@@ -41,14 +53,17 @@ def initial_states(win, P, delay=0):
     return y, mode.astype(np.int64)
 
 
-def predict(win, Ps, delays, n_sub):
-    """Predictions (S, K, W, 4: x, v, p1, p2) for S plant vectors (same structure)."""
+def predict(win, Ps, delays, n_sub, dz0=None):
+    """Predictions (S, K, W, 4: x, v, p1, p2) for S plant vectors (same structure).
+
+    ``dz0``: per set, an offset of the LuGre start deflection (for its sensitivity).
+    """
     Ps = np.atleast_2d(Ps)
     S = Ps.shape[0]
     K, W = win.K, win.W
     y0s, modes, us = [], [], []
     for s in range(S):
-        y0, mode = initial_states(win, Ps[s], delays[s])
+        y0, mode = initial_states(win, Ps[s], delays[s], 0.0 if dz0 is None else dz0[s])
         y0s.append(y0)
         modes.append(mode)
         us.append(win.commands(delays[s]))
@@ -109,6 +124,23 @@ def project_q(r, Q):
     coef = rr @ Q[None]                                     # (sets, K, 1, m)
     out = rr - coef @ np.swapaxes(Q, 1, 2)[None]            # (sets, K, 1, N)
     return out.reshape(r.shape)
+
+
+def project_extra(r, d):
+    """Residuals (sets, K, W', 3) minus their part along one more direction per set and window.
+
+    ``d`` (sets, K, W', 3): e.g. the sensitivity to the LuGre start deflection,
+    already projected like ``r``.
+    """
+    rr = r.reshape(r.shape[0], r.shape[1], -1)
+    dd = d.reshape(rr.shape)
+    nn = np.einsum("skn,skn->sk", dd, dd)
+    coef = np.einsum("skn,skn->sk", rr, dd) / np.where(nn > 1e-300, nn, np.inf)
+    return (rr - coef[..., None] * dd).reshape(r.shape)
+
+
+#: offset of the LuGre start deflection for its sensitivity, as a friction force (N)
+DZ_FORCE = 50.0
 
 
 def project(r, S):

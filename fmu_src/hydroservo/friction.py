@@ -13,35 +13,99 @@ With ``v_smooth`` > 0 (a diagnosis candidate for rigs whose friction does not
 stick) the sign is replaced by tanh(v/v_smooth): the friction passes through
 zero smoothly, the piston never sticks away from the end stops and the mode
 only records the direction.
+
+With ``lugre_sigma0`` > 0 the friction is the LuGre model (Canudas de Wit et
+al., IEEE TAC 1995): a bristle deflection z, one more plant state, with
+
+    dz/dt = v - sigma0 |v| z / g(v),   F_f = sigma0 z + sigma1 dz/dt + b v,
+
+where g(v) is the Stribeck curve above, so steady sliding gives the same
+friction as the Karnopp model while reversals and breakaway go through a
+pre-sliding displacement of about g/sigma0 instead of a jump.  The piston
+does not stick (the mode records the direction) except at an end stop.
 """
 import math
 
 from .jit import kernel
-from .parameters import FC_NEG, FC_POS, FS_NEG, FS_POS, STROKE, V_SMOOTH, V_STRIBECK, VISCOUS
+from .parameters import (
+    FC_NEG,
+    FC_POS,
+    FS_NEG,
+    FS_POS,
+    LUGRE_SIGMA0,
+    LUGRE_SIGMA1,
+    STROKE,
+    V_SMOOTH,
+    V_STRIBECK,
+    VISCOUS,
+)
 
 INF = math.inf
 
 
 @kernel
-def slip_force(v, mode, P):
-    """Friction force g (N) while sliding in direction ``mode`` (+1/-1)."""
+def sticks(P):
+    """True for Karnopp sticking (the default); False for smoothed or LuGre friction."""
+    return P[V_SMOOTH] <= 0.0 and P[LUGRE_SIGMA0] <= 0.0
+
+
+@kernel
+def stribeck_level(v, direction, P):
+    """Magnitude of the steady sliding friction (N) at speed v moving in ``direction`` (+1/-1):
+    Fc + (Fs - Fc) exp(-(v/v_s)^2), eq. (17) with the Stribeck term."""
     vs = P[V_STRIBECK]
-    vsm = P[V_SMOOTH]
-    if vsm > 0.0:
-        mode = 1 if v >= 0.0 else -1
-    if mode > 0:
+    if direction > 0:
         fc = P[FC_POS]
         fs = P[FS_POS]
     else:
         fc = P[FC_NEG]
         fs = P[FS_NEG]
-    mag = fc
     if vs > 0.0 and fs > fc:
         r = v / vs
-        mag = fc + (fs - fc) * math.exp(-r * r)
+        return fc + (fs - fc) * math.exp(-r * r)
+    return fc
+
+
+@kernel
+def slip_force(v, mode, P):
+    """Friction force g (N) while sliding in direction ``mode`` (+1/-1)."""
+    vsm = P[V_SMOOTH]
+    if vsm > 0.0:
+        mode = 1 if v >= 0.0 else -1
+    mag = stribeck_level(v, mode, P)
     if vsm > 0.0:
         return mag * math.tanh(v / vsm) + P[VISCOUS] * v
     return mode * mag + P[VISCOUS] * v
+
+
+#: smallest friction level (N) the LuGre bristle law divides by
+G_MIN = 1e-6
+
+
+@kernel
+def lugre_rates(v, z, P):
+    """LuGre friction: (force F_f in N, bristle rate dz/dt in m/s) at velocity v, deflection z."""
+    s0 = P[LUGRE_SIGMA0]
+    g = max(stribeck_level(v, 1 if v >= 0.0 else -1, P), G_MIN)
+    dz = v - s0 * abs(v) * z / g
+    return s0 * z + P[LUGRE_SIGMA1] * dz + P[VISCOUS] * v, dz
+
+
+def presliding_state(P, v, F):
+    """LuGre bristle deflection z (m) for a piston at velocity v under fluid force F.
+
+    Sliding (|v| above 1e-4 m/s): the steady value sign(v) g(v) / sigma0.  At rest:
+    the deflection that balances F, within the breakaway band.  0 without LuGre.
+    """
+    s0 = float(P[LUGRE_SIGMA0])
+    if s0 <= 0.0:
+        return 0.0
+    if abs(v) > 1e-4:
+        d = 1 if v > 0 else -1
+        return d * stribeck_level(abs(v), d, P) / s0
+    hi = max(P[FS_POS], P[FC_POS])
+    lo = -max(P[FS_NEG], P[FC_NEG])
+    return min(max(F, lo), hi) / s0
 
 
 @kernel
@@ -60,7 +124,7 @@ def stick_band(x, P):
 def mode_at_rest(F, x, P):
     """Mode of a piston at rest under fluid force F: 0 stuck, else +-1."""
     lo, hi = stick_band(x, P)
-    if P[V_SMOOTH] > 0.0 and 0.0 < x < P[STROKE]:
+    if not sticks(P) and 0.0 < x < P[STROKE]:
         return 1 if F >= 0.0 else -1
     if F > hi:
         return 1

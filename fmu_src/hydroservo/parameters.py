@@ -7,7 +7,7 @@ inside which the model is documented to work; the FMUs declare their
 parameters from it and the rig loader fills it, so a parameter is described
 in exactly one place.
 
-Effect slots (spool, line, stiction, leakage, overlap, air, droop) belong to
+Effect slots (spool, line, stiction, pre-sliding, leakage, overlap, air, droop) belong to
 the rig emulator; their "off" value makes the plant the paper's nominal
 model, eqs. (1)-(7) and (17).
 """
@@ -59,7 +59,9 @@ AIR_KAPPA = 35
 P_ATM = 36
 DROOP = 37
 V_SMOOTH = 38
-N_PLANT = 39
+LUGRE_SIGMA0 = 39
+LUGRE_SIGMA1 = 40
+N_PLANT = 41
 
 #: Number of lumped segments per hydraulic line (line-dynamics effect).
 LINE_SEGMENTS = 4
@@ -105,6 +107,9 @@ PLANT_PARAMETERS = (
     Parameter("supply_droop", "1", "fractional supply pressure drop at rated flow c*u_max*sqrt(ps)", 0.0, 0.5),
     Parameter("v_smooth", "m/s", "friction without sticking: sign(v) smoothed as tanh(v/v_smooth) "
               "(0: Karnopp sticking)", 0.0, 0.1),
+    Parameter("lugre_sigma0", "N/m", "bristle stiffness of LuGre (pre-sliding) friction; the Stribeck "
+              "curve is its steady state (0: no pre-sliding, Karnopp sticking)", 0.0, 1e9),
+    Parameter("lugre_sigma1", "N.s/m", "bristle damping of LuGre friction", 0.0, 1e8),
 )
 assert len(PLANT_PARAMETERS) == N_PLANT
 
@@ -120,7 +125,7 @@ EFFECTS_OFF = {
     "line_L1": 0.0, "line_R1": 0.0, "line_L2": 0.0, "line_R2": 0.0,
     "v_stribeck": 0.0, "leak_C": 0.0, "u_overlap": 0.0,
     "air_frac": 0.0, "air_kappa": 1.4, "p_atm": 1.01325e5, "supply_droop": 0.0,
-    "v_smooth": 0.0,
+    "v_smooth": 0.0, "lugre_sigma0": 0.0, "lugre_sigma1": 0.0,
 }
 
 

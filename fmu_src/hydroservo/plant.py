@@ -9,9 +9,10 @@ State ``y`` (float64 array) and mechanical mode ``mode`` (int, see
     y[3] p2  chamber pressure side 2, Pa (gauge)
     y[4:6]   spool position and rate (spool-dynamics effect)
     y[6:22]  line node pressures and segment flows, side 1 then side 2
+    y[-1]    LuGre bristle deflection z, m (pre-sliding friction effect)
 
 Only the first 4 slots exist for the nominal model (6 with spool dynamics,
-22 with lines): :func:`state_size`.
+22 with lines, one more at the end with LuGre friction): :func:`state_size`.
 
 Integration: the valve command u is held over each sampling period Ts
 (zero-order hold) and the period is split into ``n_sub`` classic RK4
@@ -29,7 +30,7 @@ import math
 
 from .chamber import pressure_rate, volumes
 from .errors import ParameterError
-from .friction import mode_at_rest, slip_force, stick_band
+from .friction import lugre_rates, mode_at_rest, presliding_state, slip_force, stick_band, sticks
 from .jit import kernel, np, parallel_kernel, prange
 from .line import derive_line_parameters, line_rates
 from .parameters import (
@@ -41,10 +42,13 @@ from .parameters import (
     C3,
     C4,
     DP_LAM,
+    FC_NEG,
+    FC_POS,
     LEAK_C,
     LINE_F,
     LINE_FRAC,
     LINE_SEGMENTS,
+    LUGRE_SIGMA0,
     MASS,
     P_FLOOR,
     PLANT_PARAMETERS,
@@ -56,7 +60,6 @@ from .parameters import (
     U_OVERLAP,
     V10,
     V20,
-    V_SMOOTH,
 )
 from .valve import flows, overlap, spool_rates
 
@@ -75,11 +78,12 @@ LAMINAR_STEP = 2.5
 
 def state_size(P):
     """Length of the state vector the parameters ``P`` need."""
+    extra = 1 if P[LUGRE_SIGMA0] > 0.0 else 0
     if P[LINE_F] > 0.0:
-        return N_STATE_MAX
+        return N_STATE_MAX + extra
     if P[SPOOL_FN] > 0.0:
-        return 6
-    return 4
+        return 6 + extra
+    return 4 + extra
 
 
 @kernel
@@ -90,12 +94,14 @@ def rhs(y, mode, u, P, dy):
     p1 = y[P1]
     p2 = y[P2]
     line = P[LINE_F] > 0.0
+    lugre = P[LUGRE_SIGMA0] > 0.0
+    iz = len(y) - 1
     if P[SPOOL_FN] > 0.0:
         opening = y[XS]
         dy[XS], dy[VS] = spool_rates(u, y[XS], y[VS], P)
     else:
         opening = u
-        if len(y) > 4:
+        if iz + (0 if lugre else 1) > 4:
             dy[XS] = 0.0
             dy[VS] = 0.0
     opening = overlap(min(max(opening, -1.0), 1.0), P[U_OVERLAP])
@@ -113,10 +119,16 @@ def rhs(y, mode, u, P, dy):
     if mode == 0:
         dy[X] = 0.0
         dy[V] = 0.0
+        if lugre:
+            dy[iz] = 0.0
     else:
         F = P[A1] * p1 - P[A2] * p2
         dy[X] = v
-        dy[V] = (F - slip_force(v, mode, P)) / P[MASS]
+        if lugre:
+            f_fric, dy[iz] = lugre_rates(v, y[iz], P)
+        else:
+            f_fric = slip_force(v, mode, P)
+        dy[V] = (F - f_fric) / P[MASS]
 
 
 @kernel
@@ -126,7 +138,7 @@ def _floor_pressures(y, P):
         y[P1] = pf
     if y[P2] < pf:
         y[P2] = pf
-    if len(y) > LINE1:
+    if P[LINE_F] > 0.0:
         for j in range(LINE_SEGMENTS):
             if y[LINE1 + j] < pf:
                 y[LINE1 + j] = pf
@@ -194,8 +206,8 @@ def substep(y, mode, u, P, h, w, ynew):
         if mode != 0:
             theta = 2.0
             bound = -1.0
-            if mode * ynew[V] < 0.0 and P[V_SMOOTH] > 0.0:
-                mode = -mode  # smooth friction: the velocity passes through zero
+            if mode * ynew[V] < 0.0 and not sticks(P):
+                mode = -mode  # smooth or LuGre friction: the velocity passes through zero
             elif mode * ynew[V] < 0.0:
                 if y[V] == 0.0:
                     # released but pushed straight back: at rest again
@@ -317,7 +329,25 @@ def substeps(P, Ts):
     lam = P[BETA] / v_min * c_max * P[U_MAX] * 1.25 / math.sqrt(P[DP_LAM])
     if lam > 0.0:
         h = min(h, LAMINAR_STEP / lam)
+    h = min(h, _lugre_step(P, c_max))
     return max(1, int(math.ceil(Ts / h - 1e-9)))
+
+
+def _lugre_step(P, c_max):
+    """Largest stable RK4 sub-step of the LuGre bristle law (inf without it).
+
+    The deflection relaxes at the rate sigma0 |v| / g(v): bounded with the
+    fastest piston speed the valve allows (full opening, full supply drop
+    into the smaller area) and the lowest friction level; and the bristle
+    mode sqrt(sigma0 / m) is resolved like the other fast modes.
+    """
+    s0 = P[LUGRE_SIGMA0]
+    if s0 <= 0.0:
+        return math.inf
+    v_max = c_max * P[U_MAX] * math.sqrt(max(P[PS] - P[PR], 1.0)) / min(P[A1], P[A2])
+    g_min = max(min(P[FC_POS], P[FC_NEG]), 1.0)
+    f_b = math.sqrt(s0 / P[MASS]) / (2.0 * math.pi)
+    return min(LAMINAR_STEP * g_min / (s0 * v_max), 1.0 / (STEPS_PER_FAST_PERIOD * f_b))
 
 
 def check_plant_parameters(P, names=None):
@@ -374,9 +404,11 @@ class Plant:
                 raise ParameterError(f"{name} = {val!r} is not a finite number")
         self.y[:] = [0.0] * len(self.y)
         self.y[X], self.y[V], self.y[P1], self.y[P2] = x0, v0, p1_0, p2_0
-        if len(self.y) > LINE1:
+        if self.P[LINE_F] > 0.0:
             self.y[LINE1:LINE1 + LINE_SEGMENTS] = p1_0
             self.y[LINE2:LINE2 + LINE_SEGMENTS] = p2_0
+        if self.P[LUGRE_SIGMA0] > 0.0:
+            self.y[-1] = presliding_state(self.P, v0, fluid_force(self.y, self.P))
         if v0 > 0:
             self.mode = 1
         elif v0 < 0:
