@@ -5,7 +5,7 @@ NAME = "check"
 HELP = ("run every scenario that has a reference through the FMUs (fmpy) and compare "
         "with the reference in csv-compare tubes; exit status 1 on any failure")
 
-from bench.verify.check import FAST  # noqa: E402  (cheap: the help names the cases)
+from bench.verify.fast import FAST  # noqa: E402  (no numerics: the help names the cases)
 
 
 def add_arguments(p):

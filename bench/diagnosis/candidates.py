@@ -149,10 +149,6 @@ def _set_effect(P, effect, values):
     elif effect == "stiction":
         rp, rn, vs = values
         P[prm.FS_POS], P[prm.FS_NEG], P[prm.V_STRIBECK] = rp * fcp, rn * fcn, vs
-    elif effect == "stiction_smooth":
-        rp, rn, vs, vsm = values
-        P[prm.FS_POS], P[prm.FS_NEG], P[prm.V_STRIBECK] = rp * fcp, rn * fcn, vs
-        P[prm.V_SMOOTH] = vsm
     elif effect == "stiction_lugre":
         rp, rn, vs, s0, zb = values
         P[prm.FS_POS], P[prm.FS_NEG], P[prm.V_STRIBECK] = rp * fcp, rn * fcn, vs
@@ -204,14 +200,6 @@ EFFECT_CANDIDATES = (
         _eff("stiction", "v_s", 0.01, log=True)),
         grid=((1.5, 1.5, 0.005), (2.0, 2.0, 0.01), (2.5, 2.5, 0.02), (2.0, 1.5, 0.02)),
         reset=("coulomb_pos", "coulomb_neg")),
-    Candidate("stiction_smooth", "low-speed friction above Coulomb that does not stick "
-              "(sign smoothed over v_smooth), by direction", (
-        _eff("stiction", "ratio_pos", 1.5),
-        _eff("stiction", "ratio_neg", 1.5),
-        _eff("stiction", "v_s", 0.01, log=True),
-        Free("v_smooth", "m/s", 2e-4, 0.02, 0.002, log=True)),
-        grid=((1.0, 1.0, 0.01, 0.001), (1.5, 1.5, 0.01, 0.001), (2.0, 1.5, 0.01, 0.003),
-              (1.5, 1.5, 0.02, 0.0005)), effect="stiction", reset=("coulomb_pos", "coulomb_neg")),
     Candidate("stiction_lugre", "Stribeck friction with LuGre pre-sliding (bristle stiffness and "
               "damping), by direction", (
         _eff("stiction", "ratio_pos", 1.5),
@@ -220,8 +208,7 @@ EFFECT_CANDIDATES = (
         # the bristle stiffness the candidate's RK4 sub-step resolves at the rig's speeds
         _eff("stiction", "sigma0", 3e6, log=True, lo=3e5, hi=1.5e7),
         _eff("stiction", "zeta_b", 0.5, log=True, lo=0.05, hi=2.0)),
-        grid=((1.5, 1.5, 0.01, 1e6, 0.5), (1.5, 1.5, 0.01, 5e6, 0.5), (2.0, 1.5, 0.005, 3e6, 0.7),
-              (1.2, 1.2, 0.02, 3e6, 0.3)),
+        grid=((1.5, 1.5, 0.01, 1.5e6, 0.5), (1.8, 1.4, 0.008, 5e6, 0.6)),
         n_sub=8, effect="stiction", reset=("coulomb_pos", "coulomb_neg"), presliding=True),
     Candidate("leakage", "internal leakage across the piston", (
         _eff("leakage", "C", 1e-13, log=True),),

@@ -66,6 +66,15 @@ _REASONS = {
 }
 
 
+#: effect pairs that fit alike until their fits are refined (a 2nd-order valve and a delay; a line and air)
+CONFUSABLE = (frozenset(("valve_dynamics", "sensor_delay")), frozenset(("line_dynamics", "entrained_air")))
+
+
+def confusable(a, b):
+    """True when effects a and b are a pair the data can confuse (:data:`CONFUSABLE`)."""
+    return frozenset((a, b)) in CONFUSABLE
+
+
 def reason(a, b, u_hf_share=None):
     text = _REASONS.get(frozenset((a, b)), "the held-out data fit both about equally well")
     if u_hf_share is not None and frozenset((a, b)) == frozenset(("valve_dynamics", "sensor_delay")):

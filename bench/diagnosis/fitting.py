@@ -28,9 +28,9 @@ import numpy as np
 from hydroservo import parameters as prm
 
 from .candidates import N_RECAL, Model
-from .replay import DZ_FORCE, basis, predict, project_extra, project_q, residuals
+from .replay import DZ_FORCE, basis, predict, project_extra, project_q, residuals, state_sensitivities
 
-__all__ = ["Problem", "Fit", "refine", "screen", "evaluate"]
+__all__ = ["Problem", "Fit", "refine", "screen", "evaluate", "cost_at", "bounds"]
 
 
 @dataclass
@@ -42,17 +42,49 @@ class Problem:
     P0: np.ndarray
     recal: tuple
     prior_weight: float      # w^2: cost of a one-sigma prior deviation (mean-square units)
-    replays: int = 0         # parameter sets replayed (a work counter)
+    work: dict = None        # {"replays": parameter sets replayed}, shared by the problems of :meth:`at`
 
     def __post_init__(self):
         self.Q = basis(self.S) if self.S is not None else None
+        if self.work is None:
+            self.work = {"replays": 0}
+        self.last_directions = None   # LuGre: start-deflection directions of the last residuals call
+        self.last_direction = None
+
+    @property
+    def replays(self):
+        return self.work["replays"]
+
+    @replays.setter
+    def replays(self, n):
+        self.work["replays"] = n
+
+    def at(self, P, delay=0, n_sub=3):
+        """The same windows with the start-state directions taken at plant vector P.
+
+        The directions in which an error of each window's estimated x0 and v0 moves
+        the outputs depend on the plant (air, lines and a slow valve change them), so
+        they are re-taken at the model being fitted or judged, not left at the nominal.
+        """
+        S = state_sensitivities(self.win, P, delay, n_sub)
+        self.replays += 3
+        return Problem(self.win, S, self.P0, self.recal, self.prior_weight, self.work)
+
+    def at_fit(self, fit):
+        """:meth:`at` the plant vector, delay and sub-steps of a fit."""
+        return self.at(fit.P(self.P0), fit.delay, fit.model.n_sub)
 
     @property
     def N(self):
         return self.win.K * (self.win.W - 5) * 3
 
-    def residuals(self, model, Z):
-        """Projected residual vectors (len(Z), N) of ``model`` at fit vectors Z."""
+    def residuals(self, model, Z, direction=None):
+        """Projected residual vectors (len(Z), N) of ``model`` at fit vectors Z.
+
+        LuGre models: ``direction`` (from :attr:`last_direction` at a nearby point)
+        is the start-deflection direction projected out, instead of replaying for it
+        (finite-difference Jacobians reuse the base point's).
+        """
         free = model.free(self.recal)
         Ps = np.stack([model.plant_vector(self.P0, values(free, z)) for z in Z])
         self.replays += len(Z)
@@ -63,12 +95,18 @@ class Problem:
             r = project_q(r, self.Q)
         if model.presliding:
             # the start bristle deflection is not measured: its direction is projected out too
-            dz = DZ_FORCE / Ps[:, prm.LUGRE_SIGMA0]
-            d = residuals(self.win, predict(self.win, Ps, delays, model.n_sub, dz0=dz))
-            if self.Q is not None:
-                d = project_q(d, self.Q)
-            r = project_extra(r, d - r)
-            self.replays += len(Z)
+            if direction is None:
+                dz = DZ_FORCE / Ps[:, prm.LUGRE_SIGMA0]
+                d = residuals(self.win, predict(self.win, Ps, delays, model.n_sub, dz0=dz))
+                if self.Q is not None:
+                    d = project_q(d, self.Q)
+                d = d - r
+                self.replays += len(Z)
+            else:
+                d = np.broadcast_to(direction, r.shape)
+            self.last_directions = d
+            self.last_direction = d[-1]
+            r = project_extra(r, d)
         return r.reshape(len(Z), -1)
 
     def prior_terms(self, free, z):
@@ -88,6 +126,19 @@ def values(free, z):
 
 def z_of(free, vals):
     return np.array([f.to_z(min(max(v, f.lo), f.hi)) for f, v in zip(free, vals)])
+
+
+def cost_at(prob, model, z):
+    """Training cost (mean square plus prior) of ``model`` at fit vector z."""
+    free = model.free(prob.recal)
+    W, z0 = prob.prior_terms(free, z)
+    r = prob.residuals(model, [z])[0]
+    return _cost(prob, r, z, W, z0)
+
+
+def bounds(free):
+    """(lo, hi) arrays of the fit coordinates of ``free``."""
+    return _bounds(free)
 
 
 def _bounds(free):
@@ -178,6 +229,7 @@ def refine(prob, model, z_start, iterations=5, active=None, tol=1e-4, J0=None):
     W, z0 = prob.prior_terms(free, z_start)
     z = np.clip(np.array(z_start, dtype=float), lo, hi)
     r = prob.residuals(model, [z])[0]
+    d_cur = getattr(prob, "last_direction", None) if model.presliding else None
     N = r.size
     cost = _cost(prob, r, z, W, z0)
     mu = 1e-3
@@ -191,7 +243,7 @@ def refine(prob, model, z_start, iterations=5, active=None, tol=1e-4, J0=None):
             zz = z.copy()
             zz[i] += h[j] if zz[i] + h[j] <= hi[i] else -h[j]
             Z.append(zz)
-        R = prob.residuals(model, Z) if Z else np.zeros((0, N))
+        R = prob.residuals(model, Z, direction=d_cur) if Z else np.zeros((0, N))
         J = np.zeros((N, n))
         if reuse:
             J[:, :reuse] = J0
@@ -211,6 +263,8 @@ def refine(prob, model, z_start, iterations=5, active=None, tol=1e-4, J0=None):
             if ct < cost:
                 rel = (cost - ct) / max(cost, 1e-300)
                 z, r, cost = zt, rt, ct
+                if model.presliding:
+                    d_cur = prob.last_direction
                 mu = max(mu / 5.0, 1e-6)
                 improved = True
                 break
@@ -277,6 +331,9 @@ def screen(prob, base, cand, delays=None):
             rp, d, cost = _varpro(base, Wb, z0b, R, zb=zb0)
             k = int(np.argmin(cost))
             th, r, c, dk, rpb = TH[k], R[k], cost[k], d[k], rp[k]
+            d_cur = None
+            if model.presliding:   # the start-deflection direction at the best start
+                d_cur = np.array(prob.last_directions[k])
             mu = 1e-3
             for _ in range(cand.iterations):
                 h = _steps(cand.free, th)
@@ -285,7 +342,7 @@ def screen(prob, base, cand, delays=None):
                     t2 = th.copy()
                     t2[j] += h[j] if t2[j] + h[j] <= hi[nb + j] else -h[j]
                     Z.append(np.concatenate([zb0, t2]))
-                Rj = prob.residuals(model, Z)
+                Rj = prob.residuals(model, Z, direction=d_cur)
                 Jt = np.stack([(Rj[j] - r) / (Z[j][nb + j] - th[j]) for j in range(ne)], axis=1)
                 # projected Jacobian: the base parameters follow linearly
                 Pj, _, _ = _varpro(base, Wb, z0b, Jt.T, const=False, zb=zb0)   # (ne, N): (I - J H^-1 J^T / N) J_theta
@@ -302,6 +359,8 @@ def screen(prob, base, cand, delays=None):
                     if ct[0] < c:
                         rel = (c - ct[0]) / max(c, 1e-300)
                         th, r, c, dk, rpb = t_new, rt, ct[0], dt[0], rpt[0]
+                        if model.presliding:
+                            d_cur = prob.last_direction
                         mu = max(mu / 5.0, 1e-6)
                         ok = True
                         break
@@ -316,7 +375,13 @@ def screen(prob, base, cand, delays=None):
     return best
 
 
-def evaluate(prob, fit):
-    """Projected residuals (K, W', 3) and gap of a fit on the windows of ``prob``."""
+def evaluate(prob, fit, relinearize=True):
+    """Projected residuals (K, W', 3) and gap of a fit on the windows of ``prob``.
+
+    ``relinearize``: project the start-state directions taken at the fit itself
+    (:meth:`Problem.at_fit`), so every model is judged on its own terms.
+    """
+    if relinearize:
+        prob = prob.at_fit(fit)
     r = prob.residuals(fit.model, [fit.z])[0]
     return r.reshape(prob.win.K, -1, 3), float(np.sqrt(np.mean(r ** 2)))

@@ -13,15 +13,13 @@ from hydroservo import closed_loop
 from hydroservo.errors import BenchError
 
 from bench.verify import reference as refmod
+from bench.verify.fast import FAST
 from bench.verify.reference import RECORD_COLUMN, STORED, run_rk4
 from bench.verify.tube import REL_TOL, CheckResult, TubeResult, check_trace
 
 __all__ = ["FAST", "trace_from_record", "in_process_runner", "fmu_runner", "check_scenarios",
            "select", "print_table", "summary"]
 
-#: Cases of ``bench check --fast``: short runs covering the force law, the
-#: position law, the P law and the open loop (a few seconds in all).
-FAST = ("force_sine_20hz", "position_sine_8.5hz", "step_rise_0.15s_p")
 
 
 def trace_from_record(rec, columns) -> dict:
