@@ -63,7 +63,7 @@ CONTRACT = {
 }
 RIG_EFFECTS = ["spool_fn", "spool_zeta", "spool_rate", "line_f", "line_zeta", "line_frac",
                "breakaway_pos", "breakaway_neg", "v_stribeck", "leak_C", "u_overlap",
-               "air_frac", "air_kappa", "p_atm", "supply_droop", "v_smooth"]
+               "air_frac", "air_kappa", "p_atm", "supply_droop", "v_smooth", "lugre_sigma0", "lugre_sigma1"]
 RIG_SENSORS = ["noise_x", "noise_p", "adc_bits", "position_range", "pressure_range", "delay",
                "seed"]
 CONTRACT["HydraulicRig"] = (["u"], ["x", "v", "p1", "p2", "F", "x_true", "p1_true", "p2_true"],
@@ -735,15 +735,20 @@ EFFECTS_ON = dict(spool_fn=120.0, spool_zeta=0.6, line_f=195.0, line_zeta=0.03, 
 
 
 @needs_rig
-def test_rig_effects_equal_core_plant(open_fmu):
+@pytest.mark.parametrize("friction", [{}, {"lugre_sigma0": 4e6, "lugre_sigma1": 5e4}],
+                         ids=["karnopp", "lugre"])
+def test_rig_effects_equal_core_plant(open_fmu, friction):
+    """Every effect on (and LuGre pre-sliding friction, one more state): the FMU is the core plant."""
     from hydroservo.parameters import plant_vector
-    from hydroservo.plant import substeps
-    f = open_fmu("HydraulicRig").init(**EFFECTS_ON)
+    from hydroservo.plant import state_size, substeps
+    effects = {**EFFECTS_ON, **friction}
+    f = open_fmu("HydraulicRig", "-".join(friction) or "karnopp").init(**effects)
     pv = nominal_rig().plant_values()
-    pv.update(EFFECTS_ON)
+    pv.update(effects)
     P = plant_vector(pv)
     ref = Plant(P, Ts=TS)
     assert ref.n_sub == substeps(ref.P, TS) > 20  # automatic: finer for the fast effects
+    assert len(ref.y) == state_size(ref.P) == 22 + bool(friction)
     for k, u in enumerate(u_sequence(400, seed=4)):
         f.set(u=u)
         f.fmu.doStep(k * TS, TS)

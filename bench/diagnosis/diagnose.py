@@ -25,8 +25,10 @@ __all__ = ["diagnose", "check_excitation", "check_values", "set_jobs", "MIN_DURA
 
 #: traces shorter than this (s) cannot be split or windowed sensibly
 MIN_DURATION = 2.0
-#: a gap left after the dominant effect above this many floors triggers the forward selection
+#: a gap left after the dominant effect above this many floors, or above this share of the
+#: recalibrated model's gap, triggers the forward selection
 SECOND_SEARCH_EXCESS = 1.0
+SECOND_SEARCH_SHARE = 0.25
 #: candidates refined jointly before the verdict (the best by training cost)
 REFINE_TOP = 2
 #: a candidate is tried as a second effect only if alone it improved the training cost by this share
@@ -303,7 +305,7 @@ def diagnose(traces, rig=None, progress=None, jobs=None, second=True):
 
     say("recalibrating the nominal parameters (c1..c4, beta, mass, Coulomb, ps, V10, V20)")
     nominal = fitting.Fit(nominal_model, recal, z_nom, float("nan"))
-    recal_fit = fitting.refine(train, nominal_model, z_nom, iterations=3)
+    recal_fit = fitting.refine(train, nominal_model, z_nom, iterations=4)
     # the start-state directions re-taken at the recalibrated plant, and its Jacobian with them
     train = train.at_fit(recal_fit)
     recal_fit = fitting.refine(train, nominal_model, recal_fit.z, iterations=1)
@@ -382,7 +384,8 @@ def diagnose(traces, rig=None, progress=None, jobs=None, second=True):
         steps.append({"effect": effect, "candidate": name, "held_out_excess": ex(g_after),
                       "shrink": _shrink(ex(g_nom), ex(g_after)),
                       "gain_over_previous": float(gains[effect])})
-        if second and ex(g_after) > SECOND_SEARCH_EXCESS * g_floor:
+        if second and (ex(g_after) > SECOND_SEARCH_EXCESS * g_floor
+                       or ex(g_after) > SECOND_SEARCH_SHARE * ex(g_rec)):
             say(f"forward selection: every other candidate on top of {name} [{train.replays} sets replayed]")
             gaps2, fits2 = _second_effects(chosen_prob, held, chosen, effect, screens, recal_cost, ex)
             e2, gain2 = decision.second_effect(ex(g_after), gaps2, g_floor)
