@@ -75,6 +75,23 @@ def confusable(a, b):
     return frozenset((a, b)) in CONFUSABLE
 
 
+#: two confusable effects whose held-out gaps lie within this share of each other: the training fit decides
+CONFUSION_TIE = 0.2
+
+
+def break_tie(best, gaps, train_costs):
+    """``best``, or its confusable partner when the held-out data cannot tell the two apart (gaps
+    within :data:`CONFUSION_TIE` of each other) and the partner fits the training data better: the
+    training trace has the richer excitation (a chirp to 50 Hz and more) that separates them."""
+    for k in gaps:
+        if k == best or not confusable(k, best) or k not in train_costs or best not in train_costs:
+            continue
+        hi = max(gaps[k], gaps[best])
+        if abs(gaps[k] - gaps[best]) <= CONFUSION_TIE * hi and train_costs[k] < train_costs[best]:
+            return k
+    return best
+
+
 def reason(a, b, u_hf_share=None):
     text = _REASONS.get(frozenset((a, b)), "the held-out data fit both about equally well")
     if u_hf_share is not None and frozenset((a, b)) == frozenset(("valve_dynamics", "sensor_delay")):

@@ -160,6 +160,11 @@ def _parameter_table(fit, nominal_free, P0):
     return out, findings
 
 
+def _train_cost(fit):
+    """Mean-square training residual of a fit (its screening cost when it has no residual vector)."""
+    return float(np.mean(fit.r ** 2)) if fit.r is not None else float(fit.extra.get("cost", np.inf))
+
+
 def _pair_start(chosen, cand, single):
     """Fit vector of chosen + cand from the two fits: the chosen one's recalibration and effect
     parameters, the candidate's own (single-effect) parameters, and its single fit's values of the
@@ -236,7 +241,7 @@ def _pair_when_unexplained(refined, held, screens, recal_cost, effect_gaps, gain
     gaps2, fits2 = _second_effects(prob1, held, f1, k1, screens, recal_cost, ex)
     if not gaps2 or g_rec_ex <= 0:
         return None
-    e2 = min(gaps2, key=gaps2.get)
+    e2 = decision.break_tie(min(gaps2, key=gaps2.get), gaps2, {k: _train_cost(f) for k, f in fits2.items()})
     gp = gaps2[e2]
     gain = 1.0 - gp / g_rec_ex
     if not (gain >= decision.EFFECT_GAIN and g_rec_ex - gp >= decision.MIN_GAIN_FLOOR * g_floor
@@ -366,6 +371,13 @@ def diagnose(traces, rig=None, progress=None, jobs=None, second=True):
         effect_gaps[k] = ex(refined[k][1][1])
     effect, raw_conf, ambiguous, notes, gains, param_gain = decision.decide(
         ex(g_nom), ex(g_rec), effect_gaps, dev, g_floor, u_hf)
+    if effect in refined:
+        tie = decision.break_tie(effect, {k: effect_gaps[k] for k in refined},
+                                 {k: _train_cost(f[0]) for k, f in refined.items()})
+        if tie != effect:
+            notes.append(f"{tie} and {effect} fit the held-out data alike (within "
+                         f"{100 * decision.CONFUSION_TIE:.0f} %); {tie} fits the training data better")
+            effect = tie
 
     steps = []
     chosen = recal_fit
@@ -389,8 +401,12 @@ def diagnose(traces, rig=None, progress=None, jobs=None, second=True):
             say(f"forward selection: every other candidate on top of {name} [{train.replays} sets replayed]")
             gaps2, fits2 = _second_effects(chosen_prob, held, chosen, effect, screens, recal_cost, ex)
             e2, gain2 = decision.second_effect(ex(g_after), gaps2, g_floor)
+            if e2 is not None:
+                tie = decision.break_tie(e2, gaps2, {k: _train_cost(f) for k, f in fits2.items()})
+                if tie != e2 and decision.second_effect(ex(g_after), {tie: gaps2[tie]}, g_floor)[0] == tie:
+                    e2, gain2 = tie, 1.0 - gaps2[tie] / ex(g_after)
             notes.append("forward selection: best second effect "
-                         + (f"{min(gaps2, key=gaps2.get)} improves the held-out excess gap by "
+                         + (f"{e2 or min(gaps2, key=gaps2.get)} improves the held-out excess gap by "
                             f"{100 * gain2:.0f} % (threshold {100 * decision.SECOND_GAIN:.0f} %)" if gaps2 else "none"))
             if e2 is not None:
                 f2 = fits2[e2]
