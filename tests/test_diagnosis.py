@@ -128,6 +128,19 @@ def test_second_effect_and_unexplained_rules_by_hand():
     assert decision.explained(1.0, 0.4, 0.1) and decision.explained(0.3, 0.14, 0.1)
 
 
+def test_confusable_effects_tie_broken_by_the_training_fit():
+    gaps = {"sensor_delay": 0.50, "valve_dynamics": 0.58, "leakage": 0.52}
+    train = {"sensor_delay": 0.65, "valve_dynamics": 0.63, "leakage": 0.1}
+    # 0.50 and 0.58 lie within 20 % of 0.58: the valve fits the training data better and is taken
+    assert decision.break_tie("sensor_delay", gaps, train) == "valve_dynamics"
+    # leakage is not confusable with a delay, however well it fits the training data
+    assert decision.break_tie("sensor_delay", {"sensor_delay": 0.5, "leakage": 0.51}, train) == "sensor_delay"
+    # held-out gaps 0.50 and 0.70 (29 % apart): the held-out data decide
+    assert decision.break_tie("sensor_delay", {"sensor_delay": 0.5, "valve_dynamics": 0.7}, train) == "sensor_delay"
+    # within the tie but the delay fits the training data better: it stays
+    assert decision.break_tie("sensor_delay", gaps, {**train, "sensor_delay": 0.6}) == "sensor_delay"
+
+
 def test_windows_match_the_trace(tmp_path):
     f = _trace(tmp_path / "t.csv", n=3000)
     tr = read_trace(f)
