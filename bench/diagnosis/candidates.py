@@ -205,11 +205,11 @@ EFFECT_CANDIDATES = (
         _eff("stiction", "ratio_pos", 1.5),
         _eff("stiction", "ratio_neg", 1.5),
         _eff("stiction", "v_s", 0.01, log=True),
-        # the bristle stiffness the candidate's RK4 sub-step resolves at the rig's speeds
-        _eff("stiction", "sigma0", 3e6, log=True, lo=3e5, hi=1.5e7),
+        # the bristle stiffness the candidate's RK4 sub-step (6 per sample) keeps stable up to 0.3 m/s
+        _eff("stiction", "sigma0", 3e6, log=True, lo=3e5, hi=1e7),
         _eff("stiction", "zeta_b", 0.5, log=True, lo=0.05, hi=2.0)),
         grid=((1.5, 1.5, 0.01, 1.5e6, 0.5), (1.8, 1.4, 0.008, 5e6, 0.6)),
-        n_sub=8, effect="stiction", reset=("coulomb_pos", "coulomb_neg"), presliding=True),
+        n_sub=6, effect="stiction", reset=("coulomb_pos", "coulomb_neg"), presliding=True),
     Candidate("leakage", "internal leakage across the piston", (
         _eff("leakage", "C", 1e-13, log=True),),
         grid=((1e-14,), (3e-13,), (2e-12,))),
