@@ -48,6 +48,7 @@ class Problem:
         self.Q = basis(self.S) if self.S is not None else None
         if self.work is None:
             self.work = {"replays": 0}
+        self._base = None             # (P bytes, delay, n_sub, raw residuals) of the replay made by :meth:`at`
         self.last_directions = None   # LuGre: start-deflection directions of the last residuals call
         self.last_direction = None
 
@@ -66,9 +67,11 @@ class Problem:
         the outputs depend on the plant (air, lines and a slow valve change them), so
         they are re-taken at the model being fitted or judged, not left at the nominal.
         """
-        S = state_sensitivities(self.win, P, delay, n_sub)
+        S, base = state_sensitivities(self.win, P, delay, n_sub, return_base=True)
         self.replays += 3
-        return Problem(self.win, S, self.P0, self.recal, self.prior_weight, self.work)
+        prob = Problem(self.win, S, self.P0, self.recal, self.prior_weight, self.work)
+        prob._base = (np.asarray(P, dtype=float).tobytes(), int(delay), int(n_sub), base)
+        return prob
 
     def at_fit(self, fit):
         """:meth:`at` the plant vector, delay and sub-steps of a fit."""
@@ -87,10 +90,13 @@ class Problem:
         """
         free = model.free(self.recal)
         Ps = np.stack([model.plant_vector(self.P0, values(free, z)) for z in Z])
-        self.replays += len(Z)
         delays = [model.delay] * len(Z)
-        pred = predict(self.win, Ps, delays, model.n_sub)
-        r = residuals(self.win, pred)
+        if (len(Z) == 1 and self._base is not None
+                and self._base[:3] == (Ps[0].tobytes(), model.delay, model.n_sub)):
+            r = self._base[3][None].copy()    # the replay :meth:`at` made at this very plant
+        else:
+            self.replays += len(Z)
+            r = residuals(self.win, predict(self.win, Ps, delays, model.n_sub))
         if self.Q is not None:
             r = project_q(r, self.Q)
         if model.presliding:

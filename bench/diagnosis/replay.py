@@ -89,7 +89,7 @@ def residuals(win, pred):
 _DSTATE = ((0, 1e-5), (1, 1e-4))
 
 
-def state_sensitivities(win, P, delay, n_sub):
+def state_sensitivities(win, P, delay, n_sub, return_base=False):
     """Sensitivity of each window's scaled outputs to its start x0 and v0.
 
     (K, W - BURN_IN, 3, 2): columns d r / d x0 and d r / d v0 by forward
@@ -105,7 +105,8 @@ def state_sensitivities(win, P, delay, n_sub):
         w2.y0[:, i] += h
         r2 = residuals(w2, predict(w2, P[None, :], [delay], n_sub))[0]
         cols.append(-(r2 - base) / h)   # residual = meas - pred
-    return np.stack(cols, axis=-1)
+    S = np.stack(cols, axis=-1)
+    return (S, base) if return_base else S
 
 
 def basis(S):
