@@ -21,6 +21,7 @@ import numpy as np
 from hydroservo import closed_loop
 from hydroservo import parameters as prm
 from hydroservo.errors import ParameterError
+from hydroservo.friction import bristle_damping
 from hydroservo.line import derive_line_parameters
 from hydroservo.plant import check_plant_parameters, substeps
 
@@ -282,7 +283,7 @@ def apply_effects(P, effects):
             P[prm.FS_NEG] = e["ratio_neg"] * P[prm.FC_NEG]
             P[prm.V_STRIBECK] = e["v_s"]
             P[prm.LUGRE_SIGMA0] = e.get("sigma0", 0.0)
-            P[prm.LUGRE_SIGMA1] = e.get("zeta_b", 0.5) * 2.0 * math.sqrt(P[prm.LUGRE_SIGMA0] * P[prm.MASS])
+            P[prm.LUGRE_SIGMA1] = bristle_damping(e.get("zeta_b", 0.5), P[prm.LUGRE_SIGMA0], P[prm.MASS])
         elif name == "leakage":
             P[prm.LEAK_C] = e["C"]
         elif name == "valve_deadband":

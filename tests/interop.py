@@ -21,7 +21,7 @@ TOOLS = {
     "host3": INTEROP / "importers" / "host3",    # fmi4c FMI 3 CS host
     "xmaster": INTEROP / "dcp" / "xmaster",      # DCPLib master
     "xslave": INTEROP / "dcp" / "xslave",        # DCPLib slave
-    "probe": INTEROP_SRC / "dcp" / "probe.py",   # raw-PDU probe (a script, not built)
+    "probe": INTEROP / "dcp" / "probe.py",       # raw-PDU probe (a script, installed beside the peers)
 }
 
 

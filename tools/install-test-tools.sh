@@ -43,6 +43,8 @@ if [ -d "$SHARED" ]; then
     else
         echo "install-test-tools: DCPLib peers present in $OUT/dcp"
     fi
+    # the raw-PDU probe is a script: installed beside the peers, so a clone elsewhere finds it too
+    $SUDO install -D -m 644 "$SHARED/dcp/probe.py" "$OUT/dcp/probe.py"
 else
     echo "install-test-tools: $SHARED not found: fmusim, fmi4c and DCPLib tests will skip"
 fi

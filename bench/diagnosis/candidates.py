@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from hydroservo import parameters as prm
+from hydroservo.friction import bristle_damping
 
 from bench.emulator import EFFECTS
 
@@ -153,7 +154,7 @@ def _set_effect(P, effect, values):
         rp, rn, vs, s0, zb = values
         P[prm.FS_POS], P[prm.FS_NEG], P[prm.V_STRIBECK] = rp * fcp, rn * fcn, vs
         P[prm.LUGRE_SIGMA0] = s0
-        P[prm.LUGRE_SIGMA1] = zb * 2.0 * math.sqrt(s0 * P[prm.MASS])
+        P[prm.LUGRE_SIGMA1] = bristle_damping(zb, s0, P[prm.MASS])
     elif effect == "leakage":
         P[prm.LEAK_C] = values[0]
     elif effect == "valve_deadband":

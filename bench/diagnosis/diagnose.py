@@ -39,10 +39,6 @@ SECOND_REFINE = 1
 SECOND_ITERATIONS = 2
 #: at most this many classes are tried as a second effect (those that alone fitted the training data best)
 SECOND_CLASSES = 7
-#: LuGre friction (the costliest candidate) is screened only when the friction looks wrong: the
-#: recalibrated Coulomb levels moved by at least this share (on the shared examples without a friction
-#: effect they move 0-23 %; on the blind test's LuGre rigs 35-81 %)
-FRICTION_SHIFT = 0.0
 #: Coulomb levels moved in opposite directions by at least this share: a force offset (outside the candidates)
 FORCE_OFFSET_SHIFT = 0.25
 
@@ -195,8 +191,7 @@ def _second_effects(train, held, chosen, effect, screens, recal_cost, ex):
             alone[k] = min(alone.get(k, np.inf), f.extra["cost"])
     classes = sorted(alone, key=alone.get)[:SECOND_CLASSES]
     for cand in C.EFFECT_CANDIDATES:
-        if (cand.name not in screens or cand.effect_class not in classes
-                or (cand.name == "sensor_delay" and chosen.delay)):
+        if cand.effect_class not in classes or (cand.name == "sensor_delay" and chosen.delay):
             continue
         if screens[cand.name].extra["cost"] > (1.0 - SECOND_ELIGIBLE) * recal_cost:
             continue
@@ -216,13 +211,13 @@ def _second_effects(train, held, chosen, effect, screens, recal_cost, ex):
     # a class the data can confuse with one of those is refined too: the held-out data decide
     top += [k for k in fits2 if k not in top and any(decision.confusable(k, t) for t in top)]
     for k2, f2 in fits2.items():
-        g_screen = ex(fitting.evaluate(held, f2)[1])
+        f2.extra["held"] = fitting.evaluate(held, f2)      # (residuals, gap): the caller reuses them
         if k2 in top:
             rf = fitting.refine(train.at_fit(f2), f2.model, f2.z, iterations=SECOND_ITERATIONS)
-            g_ref = ex(fitting.evaluate(held, rf)[1])
-            if g_ref <= g_screen:
-                fits2[k2], g_screen = rf, g_ref
-        gaps2[k2] = g_screen
+            rf.extra["held"] = fitting.evaluate(held, rf)
+            if rf.extra["held"][1] <= f2.extra["held"][1]:
+                fits2[k2] = rf
+        gaps2[k2] = ex(fits2[k2].extra["held"][1])
     return gaps2, fits2
 
 
@@ -248,7 +243,7 @@ def _pair_when_unexplained(refined, held, screens, recal_cost, effect_gaps, gain
             and decision.explained(g_rec_ex, gp, g_floor) and gp <= (1.0 - decision.SECOND_GAIN) * ex(g1)):
         return None
     f2 = fits2[e2]
-    r2, g2 = fitting.evaluate(held, f2)
+    r2, g2 = f2.extra["held"]
     names = {k1: f1.model.candidates[-1].name if f1.model.candidates else "sensor_delay",
              e2: f2.model.candidates[-1].name if e2 != "sensor_delay" else "sensor_delay"}
     # the dominant effect is the one that alone leaves less of the gap
@@ -322,22 +317,13 @@ def diagnose(traces, rig=None, progress=None, jobs=None, second=True):
 
     say(f"screening the effect candidates on top of the recalibration [{train.replays} sets replayed]")
     screens, held_gap = {}, {}
-    fc_shift = max(abs(recal_fit.values[C.RECAL_NAMES.index(n)] / recal[C.RECAL_NAMES.index(n)].start - 1.0)
-                   for n in ("coulomb_pos", "coulomb_neg"))
     for cand in C.EFFECT_CANDIDATES:
-        if cand.presliding and fc_shift < FRICTION_SHIFT:
-            say(f"not screening {cand.name}: the Coulomb levels moved {100 * fc_shift:.0f} % "
-                f"(< {100 * FRICTION_SHIFT:.0f} %), no sign of friction the Coulomb model misses")
-            continue
-        say(f"screening {cand.name}" + (f" (the Coulomb levels moved {100 * fc_shift:.0f} %)"
-                                        if cand.presliding else ""))
+        say(f"screening {cand.name}")
         screens[cand.name] = fitting.screen(train, recal_fit, cand)
         held_gap[cand.name] = fitting.evaluate(held, screens[cand.name])
     # per effect class, its best candidate (on the training data: held-out data only judge)
     best_of = {}
     for cand in C.EFFECT_CANDIDATES:
-        if cand.name not in screens:
-            continue
         k = cand.effect_class
         if k not in best_of or screens[cand.name].extra["cost"] < screens[best_of[k]].extra["cost"]:
             best_of[k] = cand.name
@@ -410,7 +396,7 @@ def diagnose(traces, rig=None, progress=None, jobs=None, second=True):
                             f"{100 * gain2:.0f} % (threshold {100 * decision.SECOND_GAIN:.0f} %)" if gaps2 else "none"))
             if e2 is not None:
                 f2 = fits2[e2]
-                r2, g2 = fitting.evaluate(held, f2)
+                r2, g2 = f2.extra["held"]
                 prev = ex(g_after)
                 chosen, r_after, g_after = f2, r2, g2
                 steps.append({"effect": e2, "candidate": (f2.model.candidates[-1].name

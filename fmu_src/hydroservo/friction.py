@@ -91,6 +91,11 @@ def lugre_rates(v, z, P):
     return s0 * z + P[LUGRE_SIGMA1] * dz + P[VISCOUS] * v, dz
 
 
+def bristle_damping(zeta_b, sigma0, mass):
+    """LuGre bristle damping sigma1 (N s/m) as a share ``zeta_b`` of critical, 2 sqrt(sigma0 m)."""
+    return zeta_b * 2.0 * math.sqrt(sigma0 * mass)
+
+
 def presliding_state(P, v, F):
     """LuGre bristle deflection z (m) for a piston at velocity v under fluid force F.
 
