@@ -1,6 +1,7 @@
 """Where the third-party reference tools of ../shared/interop are, for the tests.
 
-``tools/install-test-tools.sh`` builds them into ``$HYDROSERVO_INTEROP``
+``tools/install-test-tools.sh`` builds them (fmusim, fmi4c, DCPLib's peers,
+OMSimulator) into ``$HYDROSERVO_INTEROP``
 (default ``~/.cache/hydroservo-interop``).  When ``../shared/interop`` is
 beside the checkout (as in CI) a missing tool fails the test instead of
 skipping it: a skipped interop test proves nothing.
@@ -22,6 +23,9 @@ TOOLS = {
     "xmaster": INTEROP / "dcp" / "xmaster",      # DCPLib master
     "xslave": INTEROP / "dcp" / "xslave",        # DCPLib slave
     "probe": INTEROP / "dcp" / "probe.py",       # raw-PDU probe (a script, installed beside the peers)
+    "omsimulator": INTEROP / "omsimulator" / "bin" / "OMSimulator",   # OMSimulator's command line
+    # its Python package (libOMSimulator.so inside), beside bin/ in the same build
+    "omsimulator-python": INTEROP / "omsimulator" / "python" / "OMSimulator" / "libOMSimulator.so",
 }
 
 

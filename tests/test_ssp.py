@@ -1,11 +1,15 @@
-"""SSP export (bench/interop/ssp.py, python -m bench ssp) and the SSP run in libcosim and Ecos.
+"""SSP export (bench/interop/ssp.py, python -m bench ssp) and the SSP run in libcosim,
+Ecos and fmpy (OMSimulator: tests/test_omsimulator.py).
 
 The SSP of a scenario must hold exactly the parameter values bench.experiment.slots
-sets, in the subset fmpy, libcosim and Ecos accept; libcosim (libcosimpy)
-and Ecos (ecospy) run it in their Jacobi scheme, which the bench reproduces
-through fmpy (bench.interop.ssp.run_jacobi): the traces must agree within 1e-9
-relative (they agree bit for bit) and lie inside the csv-compare tube of the
-reference solution of the same (Jacobi) loop.
+sets, in the subset OMSimulator, fmpy, libcosim and Ecos accept, with each
+tool's step annotation; by default it is written for their Jacobi master
+(delay_comp = 1).  libcosim (libcosimpy) and Ecos (ecospy) run it in their
+Jacobi scheme, which the bench reproduces through fmpy
+(bench.interop.cosim.run_jacobi): the traces must agree within 1e-9 relative
+(they agree bit for bit) and lie inside the csv-compare tube of the reference
+solution of the same (Jacobi) loop; each tool steps at the file's 2 ms and
+tracks within 1.5x of the bench's own run.
 """
 import subprocess
 import sys
@@ -19,7 +23,7 @@ import pytest
 from bench.experiment.slots import controller_parameters, plant_parameters, trajectory_parameters
 from bench.fmi.freshness import ensure_fmus
 from bench.fmi.loop import run_fmus
-from bench.interop import ssp
+from bench.interop import cosim, ssp, tools
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "force_sine_20hz"          # 0.5 s, force law
@@ -102,6 +106,32 @@ def test_archive_layout_and_subset(system):
     fsa = de.find(".//" + _ns("osp:FixedStepAlgorithm"))
     assert fsa.get("baseStepSize") == "0.002"
     assert float(de.get("stopTime")) == pytest.approx(0.5)
+    # OMSimulator's annotation: last in the System, the literal prefixes it matches
+    assert list(sysel)[-1].tag == _ns("ssd:Annotations")
+    (ann,) = list(sysel)[-1]
+    assert ann.tag == _ns("ssc:Annotation") and ann.get("type") == "org.openmodelica"
+    master = ann.find(_ns("oms:Annotations") + "/" + _ns("oms:SimulationInformation") + "/"
+                      + _ns("oms:FixedStepMaster"))
+    assert master.get("description") == "oms-ma" and master.get("stepSize") == "0.002"
+    text = zipfile.ZipFile(path).read("SystemStructure.ssd").decode()
+    assert "<oms:FixedStepMaster " in text and "<ssd:System " in text and "<ssc:Annotation " in text
+    assert ssp.default_experiment(path) == {
+        "name": SCENARIO, "system": SCENARIO, "start": 0.0, "stop": 0.5, "step": 0.002,
+        "steps": {"osp": 0.002, "oms": 0.002}}
+
+
+def test_default_experiment_errors(tmp_path):
+    bad = tmp_path / "not.ssp"
+    bad.write_text("plain text")
+    with pytest.raises(Exception, match=r"not.ssp: not an SSP file with a SystemStructure.ssd"):
+        ssp.default_experiment(bad)
+    ssd = ('<ssd:SystemStructureDescription xmlns:ssd="{}" version="1.0" name="s">'
+           '<ssd:System name="s"/><ssd:DefaultExperiment stopTime="1"/>'
+           '</ssd:SystemStructureDescription>').format(ssp.NS["ssd"])
+    with zipfile.ZipFile(tmp_path / "nostep.ssp", "w") as z:
+        z.writestr("SystemStructure.ssd", ssd)
+    with pytest.raises(Exception, match=r"nostep.ssp: SystemStructure.ssd gives no single fixed step"):
+        ssp.default_experiment(tmp_path / "nostep.ssp")
 
 
 def test_parameter_values_are_the_masters(system):
@@ -186,7 +216,7 @@ def test_cli_writes_the_ssp(tmp_path, fmu_dir):
     proc = subprocess.run([sys.executable, "-m", "bench", "ssp", SCENARIO, "--out", str(out),
                            "--duration", "0.1"], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "SSP:" in proc.stdout
+    assert "SSP:" in proc.stdout and "written for a jacobi master; delay_comp = 1" in proc.stdout
     root, names = _ssd(out)
     assert sorted(names) == ["SystemStructure.ssd", "resources/HydraulicPlant.fmu",
                              "resources/NonlinearController.fmu", "resources/Trajectory.fmu"]
@@ -198,10 +228,26 @@ def test_cli_writes_the_ssp(tmp_path, fmu_dir):
 def test_cli_run_compares_libcosim_with_fmpy(tmp_path, fmu_dir):
     out = tmp_path / "sys.ssp"
     proc = subprocess.run([sys.executable, "-m", "bench", "ssp", SCENARIO, "--out", str(out),
-                           "--duration", "0.1", "--run"], capture_output=True, text=True, cwd=ROOT,
-                          timeout=600)
+                           "--duration", "0.1", "--run", "libcosim"], capture_output=True,
+                          text=True, cwd=ROOT, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "(the same scheme): max relative difference 0" in proc.stdout, proc.stdout
+    assert "libcosim vs the bench's FMUs in the same Jacobi scheme (fmpy): max relative " \
+           "difference 0\n" in proc.stdout, proc.stdout
+    assert "libcosim (libcosimpy 0.0" in proc.stdout and "step 0.002 s (50 steps)" in proc.stdout
+
+
+def test_cli_run_unknown_tool_and_plug_ins(tmp_path, fmu_dir):
+    proc = subprocess.run([sys.executable, "-m", "bench", "ssp", SCENARIO, "--out",
+                           str(tmp_path / "x.ssp"), "--run", "simulink"],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2 and "invalid choice: 'simulink'" in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "bench", "ssp", SCENARIO, "--out",
+                           str(tmp_path / "x.ssp"), "--run", "libcosim", "--controller-fmu",
+                           str(Path(fmu_dir) / "NonlinearController.fmu")],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "with plug-in FMUs use --run fmpy" in proc.stderr
+    assert not (tmp_path / "x.ssp").exists()
 
 
 def test_cli_unknown_scenario(tmp_path):
@@ -210,7 +256,7 @@ def test_cli_unknown_scenario(tmp_path):
     assert proc.returncode == 2 and "unknown scenario" in proc.stderr
 
 
-# --- issue 12: fmpy.simulate_ssp with the parameters; the Jacobi target ----------------------
+# --- fmpy.simulate_ssp with the parameters; the Jacobi target ----------------------------------
 
 def _steady(rec_or_arrays, scenario):
     from bench import metrics
@@ -221,14 +267,12 @@ def _steady(rec_or_arrays, scenario):
 
 def test_fmpy_simulate_ssp_applies_the_parameters_and_tracks(tmp_path, fmu_dir):
     """fmpy.simulate_ssp ignores the SSD's inline parameter sets (the issue's 67 mm);
-    with bench.interop.ssp.fmpy_parameter_set they are applied and the loop tracks:
-    from the second period on within 1.5x of the bench's own run (after fmpy's
-    start transient: its connectors start at 0)."""
+    with bench.interop.ssp.fmpy_parameter_set they are applied and the loop of the
+    default SSP tracks: from the second period on within 1.5x of the bench's own
+    run (after fmpy's start transient: its connectors start at 0)."""
     from fmpy.ssp.simulation import simulate_ssp
 
-    from bench.interop import cosim
-    path, exp = ssp.write_ssp("position_sine_4hz", tmp_path / "f.ssp", duration=1.0,
-                              target="jacobi")
+    path, exp = ssp.write_ssp("position_sine_4hz", tmp_path / "f.ssp", duration=1.0)
     pset = ssp.fmpy_parameter_set(path)
     names = {p.name for p in pset.parameters}
     assert "NonlinearController.kF" in names and "Trajectory.amp" in names
@@ -253,9 +297,10 @@ def test_jacobi_target_writes_the_delay_compensation(tmp_path, fmu_dir):
                 return int(p[0].get("value"))
         return None
 
-    gs, _ = ssp.write_ssp("position_sine_4hz", tmp_path / "g.ssp", duration=0.1)
-    jac, exp = ssp.write_ssp("position_sine_4hz", tmp_path / "j.ssp", duration=0.1,
-                             target="jacobi")
+    gs, _ = ssp.write_ssp("position_sine_4hz", tmp_path / "g.ssp", duration=0.1,
+                          target="gauss-seidel")
+    jac, exp = ssp.write_ssp("position_sine_4hz", tmp_path / "j.ssp", duration=0.1)
+    assert ssp.DEFAULT_TARGET == "jacobi"
     assert delay_comp(gs) == 0 and delay_comp(jac) == 1
     assert controller_parameters(exp)["delay_comp"] == 1
     with pytest.raises(Exception, match="target master"):
@@ -266,25 +311,43 @@ def test_jacobi_target_writes_the_delay_compensation(tmp_path, fmu_dir):
 @needs_libcosim
 @needs_ecos
 @pytest.mark.parametrize("scenario", ["position_sine_4hz", "position_sine_8.5hz"])
-def test_libcosim_and_ecos_track_within_1_5x_of_the_bench_with_the_jacobi_target(
+def test_the_default_ssp_tracks_within_1_5x_of_the_bench_in_libcosim_ecos_and_fmpy(
         tmp_path, fmu_dir, scenario):
-    """Without the compensation the Jacobi masters' steady-state error is more
-    than 1.5x the bench's (2.5x at 4 Hz); with delay_comp = 1 written into the SSP
-    both the max and the steady-state error are within 1.5x."""
-    bench = _steady(run_fmus(scenario), scenario)
-    plain, pexp = ssp.write_ssp(scenario, tmp_path / "p.ssp")
-    worse = _steady(ssp.libcosim_record(plain, pexp), scenario)
-    assert worse["steady_state_error"] > 1.5 * bench["steady_state_error"]
-    path, exp = ssp.write_ssp(scenario, tmp_path / "j.ssp", target="jacobi")
-    for rec in (ssp.libcosim_record(path, exp), ssp.ecos_record(path, exp)):
-        got = _steady(rec, scenario)
-        assert got["max_error"] <= 1.5 * bench["max_error"], (got, bench)
-        assert got["steady_state_error"] <= 1.5 * bench["steady_state_error"], (got, bench)
+    """The default SSP (the Jacobi target) in libcosim, Ecos and fmpy: each steps at
+    the file's 2 ms, runs the SSP's parameters (libcosim and Ecos equal the bench's
+    FMUs in the same scheme with delay_comp = 1 bit for bit), and tracks within 1.5x
+    of the bench's own run: max and steady state (fmpy: after the start transient
+    of its zero-started connectors).  The file written for the
+    bench's own master does not: more than 1.5x (2.5x at 4 Hz) in libcosim."""
+    path, exp = ssp.write_ssp(scenario, tmp_path / "j.ssp")
+    own = ssp.experiment_of(scenario)
+    got = tools.compare_tools(path, exp, ("libcosim", "ecos", "fmpy"), bench_exp=own)
+    for tool, r in got["tools"].items():
+        s = r["step"]
+        assert s["fixed"] and s["step"] == pytest.approx(0.002, rel=1e-12), (tool, s)
+        if tool != "fmpy":
+            assert s["steps"] == exp.n - 1
+            assert r["jacobi_difference"] == 0.0, tool
+            assert r["max_ratio"] <= 1.5, (tool, r["tracking"], got["bench"])
+            assert r["steady_ratio"] <= 1.5, (tool, r["tracking"], got["bench"])
+    # fmpy: its transient lasts about 0.25 s (beyond the second period at 8.5 Hz)
+    fm, bench = cosim.run_fmpy_ssp(path, exp), run_fmus(own)
+
+    def after(run, t0=0.25):
+        return np.max(np.abs(np.asarray(run["x"]) - run["x_ref"])[np.asarray(run["time"]) >= t0])
+    assert after(fm) <= 1.5 * after(bench), (after(fm), after(bench))
+    if scenario == "position_sine_4hz":
+        assert got["tools"]["fmpy"]["steady_ratio"] <= 1.5, got["tools"]["fmpy"]
+    plain, pexp = ssp.write_ssp(scenario, tmp_path / "p.ssp", target="gauss-seidel")
+    worse = tools.compare_tools(plain, pexp, ("libcosim",), bench_exp=own)["tools"]["libcosim"]
+    assert worse["steady_ratio"] > 1.5, worse
 
 
 def test_cli_fmpy_run_reports_tracking(tmp_path, fmu_dir):
     proc = subprocess.run([sys.executable, "-m", "bench", "ssp", "position_sine_4hz", "--out",
-                           str(tmp_path / "s.ssp"), "--duration", "0.6", "--target", "jacobi",
-                           "--fmpy"], capture_output=True, text=True, cwd=ROOT, timeout=600)
+                           str(tmp_path / "s.ssp"), "--duration", "0.6", "--run", "fmpy"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "delay_comp = 1" in proc.stdout and "fmpy.simulate_ssp tracking" in proc.stdout
+    assert "delay_comp = 1" in proc.stdout
+    line = next(x for x in proc.stdout.splitlines() if x.startswith("fmpy (fmpy 0.3"))
+    assert "step 0.002 s (299 steps)" in line and "steady state" in line, line

@@ -25,7 +25,7 @@ from bench.interop.ssp import PARAMETER_SET, STEP_NS, _component_names, _q, expe
 from bench.schemes import drivers
 
 __all__ = ["JACOBI_SCHEME", "CLOCKS", "step_times", "run_jacobi", "run_libcosim",
-           "libcosim_record", "ecos_record", "relative_difference", "trace_of",
+           "record_of_samples", "libcosim_record", "ecos_record", "relative_difference", "trace_of",
            "jacobi_reference", "tube_check", "run_fmpy_ssp"]
 
 #: Description of libcosim's (and :func:`run_jacobi`'s) master scheme.
@@ -173,6 +173,44 @@ def _real_samples(obs, slave, vr, count):
     return (np.array(vals[:got]), np.array(steps[:got]), np.array(tps[:got]) / 1e9)
 
 
+def record_of_samples(exp, samples, times, meta) -> Record:
+    """A :class:`bench.experiment.experiment.Record` (the layout of :func:`run_jacobi`)
+    from the outputs a Jacobi tool recorded.
+
+    ``samples[model][variable]`` is the array of that output after
+    initialisation (row 0) and after each step (row k: at t_k).  Row k of the
+    record takes the plant's and the trajectory's outputs at t_k and the
+    controller's outputs after its step at t_k (sample k+1): u_k, computed
+    from the samples at t_k.
+
+    Parameters
+    ----------
+    exp : Experiment
+        The experiment (columns, number of samples n).
+    samples : dict
+        ``{"Trajectory" | "HydraulicPlant" | <controller model>: {variable: array}}``,
+        at least n + 1 samples each.
+    times : array
+        t_0 .. t_n-1 as the tool gave them (the time column).
+    meta : dict
+        Meta data (runner, master), added to the experiment's.
+    """
+    n = exp.n
+    cols = exp.columns()
+    data = np.full((n, len(cols)), math.nan)
+    for j, c in enumerate(cols):
+        if c == "time":
+            data[:, j] = times[:n]
+            continue
+        model = ("Trajectory" if c in TRAJ_OUTPUTS else "HydraulicPlant" if c in PLANT_OUTPUTS
+                 else exp.controller_fmu)
+        if c not in samples.get(model, {}):
+            raise BenchError(f"{meta.get('runner', 'the tool')} recorded no output {model}.{c}")
+        values = np.asarray(samples[model][c], dtype=float)
+        data[:, j] = values[1:n + 1] if model == exp.controller_fmu else values[:n]
+    return Record(cols, data, dict(exp.describe(), **meta))
+
+
 def libcosim_record(ssp, exp) -> Record:
     """A :class:`bench.experiment.experiment.Record` (the layout of :func:`run_jacobi`) from a
     libcosim run of the SSP written for ``exp``.
@@ -180,7 +218,8 @@ def libcosim_record(ssp, exp) -> Record:
     libcosim's observer samples every output after initialisation (step 0,
     t_0) and after every step k (t_k+1).  Row k takes the plant's and the
     trajectory's outputs observed at t_k and the controller's outputs
-    observed after its doStep at t_k (observed at t_k+1).
+    observed after its doStep at t_k (observed at t_k+1); the time column is
+    the observer's times.
 
     Parameters
     ----------
@@ -194,21 +233,9 @@ def libcosim_record(ssp, exp) -> Record:
     if steps is None or len(steps) < n + 1:
         raise BenchError(f"libcosim recorded {0 if steps is None else len(steps)} samples, "
                          f"expected {n + 1}")
-    ins, outs = CONTROLLER_IO[exp.controller_fmu]
-    cols = exp.columns()
-    data = np.full((n, len(cols)), math.nan)
-    for j, c in enumerate(cols):
-        if c == "time":
-            data[:, j] = step_times(n, int(round(exp.Ts * 1e9)))
-        elif c in TRAJ_OUTPUTS:
-            data[:, j] = res["Trajectory"][c][:n]
-        elif c in PLANT_OUTPUTS:
-            data[:, j] = res["HydraulicPlant"][c][:n]
-        else:
-            data[:, j] = res[exp.controller_fmu][c][1:n + 1]
-    meta = dict(exp.describe(), runner="libcosim (libcosimpy), SSP", master=JACOBI_SCHEME,
-                observed_times=[float(times[0]), float(times[-1])])
-    return Record(cols, data, meta)
+    return record_of_samples(exp, res, times, dict(
+        runner="libcosim (libcosimpy), SSP", master=JACOBI_SCHEME,
+        observed_times=[float(times[0]), float(times[-1])]))
 
 
 def ecos_record(ssp, exp) -> Record:
@@ -226,13 +253,15 @@ def ecos_record(ssp, exp) -> Record:
     """
     from ecospy.EcosSimulation import EcosSimulation
 
+    from bench.interop.ssp import default_experiment
     n = exp.n
     ins, outs = CONTROLLER_IO[exp.controller_fmu]
     cols = exp.columns()
     owner = {c: ("Trajectory" if c in TRAJ_OUTPUTS else "HydraulicPlant" if c in PLANT_OUTPUTS
                  else exp.controller_fmu) for c in cols if c != "time"}
     data = np.full((n, len(cols)), math.nan)
-    sim = EcosSimulation(step_size=exp.Ts, ssp_path=str(Path(ssp).resolve()))
+    # ecospy takes the step as an argument: the file's (its osp:FixedStepAlgorithm)
+    sim = EcosSimulation(step_size=default_experiment(ssp)["step"], ssp_path=str(Path(ssp).resolve()))
     try:
         if not sim.init(0.0, PARAMETER_SET):
             raise BenchError(f"{ssp}: Ecos failed to initialise")
@@ -356,7 +385,7 @@ def run_fmpy_ssp(ssp, exp, fmus=None) -> dict:
     ssp : path
         An SSP file written by :func:`bench.interop.ssp.write_ssp`.
     exp : Experiment
-        The experiment it was written for (stop time, step).
+        The experiment it was written for.
     fmus : dict, optional
         The plug-in FMUs it was written with (their components are named
         after the files).
@@ -369,11 +398,11 @@ def run_fmpy_ssp(ssp, exp, fmus=None) -> dict:
     """
     from fmpy.ssp.simulation import simulate_ssp
 
-    from bench.interop.ssp import fmpy_parameter_set
-    stop = (exp.n - 1) * exp.Ts
-    res = simulate_ssp(str(ssp), stop_time=stop, step_size=exp.Ts,
-                       parameter_set=fmpy_parameter_set(ssp))
-    out = {"time": np.asarray(res["time"]) + exp.Ts}
+    from bench.interop.ssp import default_experiment, fmpy_parameter_set
+    de = default_experiment(ssp)   # fmpy reads neither the stop time nor the step of the file
+    res = simulate_ssp(str(ssp), start_time=de["start"], stop_time=de["stop"],
+                       step_size=de["step"], parameter_set=fmpy_parameter_set(ssp))
+    out = {"time": np.asarray(res["time"]) + de["step"]}
     names = _component_names(exp, fmus)
     plant_like = {names["HydraulicPlant"], names["Trajectory"]}
     for name in res.dtype.names[1:]:

@@ -1,9 +1,9 @@
-"""SSP 1.0 systems of a scenario, for other FMI tools (libcosim, Ecos, fmpy).
+"""SSP 1.0 systems of a scenario, for other FMI tools (OMSimulator, libcosim, Ecos, fmpy).
 
 :func:`write_ssp` packs a scenario's three FMUs (Trajectory, the controller,
 HydraulicPlant; or a user's plug-in FMU in place of one) into an SSP file: a
 zip with ``SystemStructure.ssd`` and ``resources/<Model>.fmu``.  The system is
-written in the subset that fmpy, libcosim and Ecos all accept
+written in the subset that OMSimulator, fmpy, libcosim and Ecos all accept
 (shared/notes/fmi.md):
 
 - one flat ``System`` of ``Component`` elements with
@@ -19,27 +19,39 @@ written in the subset that fmpy, libcosim and Ecos all accept
   the same :class:`~bench.experiment.experiment.Experiment`, written with
   ``repr``, so they round-trip bit for bit; Integer parameters as
   ``ssv:Integer``);
-- a ``DefaultExperiment`` with start and stop time and the OSP annotation
-  ``<osp:FixedStepAlgorithm baseStepSize="0.002"/>`` (libcosim's and Ecos's
-  fixed step; the step is the rig's Ts).
+- every tool's fixed step (the rig's Ts), each in the annotation that tool
+  reads: in the ``System``, ``org.openmodelica`` /
+  ``oms:SimulationInformation`` / ``oms:FixedStepMaster description="oms-ma"
+  stepSize="0.002"`` (OMSimulator builds a system only from it: without it
+  the import fails); in the ``DefaultExperiment`` (start and stop time),
+  ``com.opensimulationplatform`` / ``osp:FixedStepAlgorithm
+  baseStepSize="0.002"`` (libcosim; Ecos's ``ecos simulate``).  fmpy 0.3's
+  SSD reader reads no step at all (``simulate_ssp`` defaults to a hundredth of
+  the stop time): :func:`default_experiment` reads the file's, and the bench
+  passes it to fmpy and to ecospy (whose API takes the step as an argument).
 
 Master schemes.  The bench's own master (:mod:`bench.schemes.drivers`,
 docs/INTERFACES.md) is Gauss-Seidel: trajectory -> controller -> plant, the
 command u_k computed from the samples at t_k reaches the plant in the same
-step.  libcosim's ``fixed_step_algorithm`` (libcosim
+step.  Every tool that reads SSP files couples the FMUs Jacobi-style:
+libcosim's ``fixed_step_algorithm`` (libcosim
 ``src/cosim/algorithm/fixed_step_algorithm.cpp`` and ``slave_simulator.cpp``)
-is Jacobi: all slaves are stepped in parallel with the inputs transferred
-after the step before, so the plant steps [t_k, t_k+1) with u_{k-1}: one
-sample of extra loop delay (Ecos and ``fmpy.simulate_ssp`` likewise).
-``write_ssp(..., target="jacobi")`` switches the controller's one-sample
-loop-delay compensation on (``delay_comp = 1``); with it libcosim and Ecos
-track within 1.5x of the bench's own run (tests/test_ssp.py).
+steps all slaves in parallel with the inputs transferred after the step
+before, so the plant steps [t_k, t_k+1) with u_{k-1}: one sample of extra loop
+delay; Ecos, OMSimulator's ``oms-ma`` and ``fmpy.simulate_ssp`` likewise (the
+tests compare each with :func:`bench.interop.cosim.run_jacobi`).  So the
+default target, ``jacobi``, switches the controller's one-sample loop-delay
+compensation on (``delay_comp = 1``): with it every tool tracks within 1.5x of
+the bench's own run (tests/test_ssp.py, tests/test_omsimulator.py);
+``target="gauss-seidel"`` writes the file for the bench's own master.
 
 fmpy 0.3's ``simulate_ssp`` reads but does not apply the inline parameter
 sets; :func:`fmpy_parameter_set` gives the ``parameter_set`` argument it
-applies.  The runs in the tools, and the Jacobi scheme through fmpy, are in
-:mod:`bench.interop.cosim`; the Model Exchange loop in
-:mod:`bench.interop.me_loop` (both importable from here too).
+applies.  The runs in the tools are in :mod:`bench.interop.cosim` (libcosim,
+Ecos, fmpy, and the Jacobi scheme through fmpy) and
+:mod:`bench.interop.omsimulator`; their comparison with the bench in
+:mod:`bench.interop.tools`; the Model Exchange loop in
+:mod:`bench.interop.me_loop`.
 """
 import zipfile
 from pathlib import Path
@@ -52,14 +64,16 @@ from bench.experiment.experiment import CONTROLLER_IO, PLANT_OUTPUTS, Experiment
 from bench.fmi.freshness import ensure_fmus
 from bench.fmi.unit import fmu_path
 
-__all__ = ["NS", "PARAMETER_SET", "STEP_NS", "TARGETS", "components", "connections",
-           "system_description", "write_ssp", "fmpy_parameter_set", "experiment_of"]
+__all__ = ["NS", "PARAMETER_SET", "STEP_NS", "TARGETS", "DEFAULT_TARGET", "components",
+           "connections", "system_description", "write_ssp", "default_experiment",
+           "fmpy_parameter_set", "experiment_of"]
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+    "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
 }
 #: Name of every component's inline parameter set.  libcosim applies a
 #: component's first set whatever its name; Ecos merges the sets of all
@@ -78,11 +92,18 @@ for _p, _u in NS.items():
 
 
 # --------------------------------------------------------------------------- system
-#: Master schemes an SSP file can be written for: the bench's own
-#: (Gauss-Seidel) and the Jacobi master of libcosim and Ecos.  For ``jacobi``
-#: the controller's one-sample loop-delay compensation (``delay_comp = 1``)
-#: is switched on in the parameter set.
-TARGETS = ("gauss-seidel", "jacobi")
+#: Master schemes an SSP file can be written for: the Jacobi master of the
+#: tools that read SSP files (OMSimulator, libcosim, Ecos, fmpy; the default)
+#: and the bench's own (Gauss-Seidel).  For ``jacobi`` the controller's
+#: one-sample loop-delay compensation (``delay_comp = 1``) is switched on in
+#: the parameter set.
+TARGETS = ("jacobi", "gauss-seidel")
+DEFAULT_TARGET = "jacobi"
+#: OMSimulator's fixed-step master of a weakly coupled (co-simulation) system,
+#: and the relative tolerance it passes to the FMUs (fmi2SetupExperiment; the
+#: bench's FMUs step a fixed-step RK4 and ignore it).
+OMS_MASTER = "oms-ma"
+OMS_TOLERANCE = "1e-4"
 
 
 def _role_models(exp):
@@ -239,6 +260,15 @@ def system_description(exp, fmus, name=None, plug_ins=None, maps=None, extra=Non
     for a, ac, b, bc in conns:
         ET.SubElement(cel, _q("ssd", "Connection"), {
             "startElement": a, "startConnector": ac, "endElement": b, "endConnector": bc})
+    # OMSimulator: the system's kind and step (its prefixes are matched literally, and
+    # ssd:Annotations goes last in ssd:System)
+    oms = ET.SubElement(ET.SubElement(system, _q("ssd", "Annotations")), _q("ssc", "Annotation"),
+                        {"type": "org.openmodelica"})
+    info = ET.SubElement(ET.SubElement(oms, _q("oms", "Annotations")),
+                         _q("oms", "SimulationInformation"))
+    ET.SubElement(info, _q("oms", "FixedStepMaster"), {
+        "description": OMS_MASTER, "stepSize": repr(float(exp.Ts)),
+        "relativeTolerance": OMS_TOLERANCE})
     de = ET.SubElement(root, _q("ssd", "DefaultExperiment"),
                        {"startTime": "0.0", "stopTime": repr(float(stop))})
     ann = ET.SubElement(ET.SubElement(de, _q("ssd", "Annotations")), _q("ssc", "Annotation"),
@@ -250,7 +280,7 @@ def system_description(exp, fmus, name=None, plug_ins=None, maps=None, extra=Non
 
 
 def write_ssp(scenario, out, rig=None, controller=None, friction=None, duration=None,
-              fmu_dir=None, target: str = "gauss-seidel", fmus=None, maps=None,
+              fmu_dir=None, target: str = DEFAULT_TARGET, fmus=None, maps=None,
               overrides=None, extra=None) -> tuple:
     """Write the SSP of a scenario (a name, Scenario or Experiment) to ``out``.
 
@@ -265,10 +295,10 @@ def write_ssp(scenario, out, rig=None, controller=None, friction=None, duration=
     fmu_dir : path, optional
         Directory of the FMUs (default build/fmus, built when stale).
     target : str
-        The master that will run it: ``gauss-seidel`` (the bench's) or
-        ``jacobi`` (libcosim, Ecos, fmpy.simulate_ssp): then the controller's
+        The master that will run it: ``jacobi`` (the default: OMSimulator,
+        libcosim, Ecos, fmpy.simulate_ssp), for which the controller's
         one-sample loop-delay compensation ``delay_comp = 1`` is written into
-        its parameter set.
+        its parameter set, or ``gauss-seidel`` (the bench's own master).
     fmus, maps : dict, optional
         Plug-in FMUs ``{"plant"|"controller": path}`` packed instead of the
         bench's, and their variable names (docs/INTERFACES.md).
@@ -304,6 +334,44 @@ def write_ssp(scenario, out, rig=None, controller=None, friction=None, duration=
             z.write(path, f"resources/{Path(path).stem}.fmu")
     tmp.replace(out)
     return out, exp
+
+
+def default_experiment(ssp) -> dict:
+    """Start, stop and step of an SSP file: ``{"name": SSD name, "system": System name,
+    "start": s, "stop": s, "step": s, "steps": {annotation: s}}``.
+
+    ``steps`` holds the step of each tool's annotation found (``osp`` the
+    DefaultExperiment's ``osp:FixedStepAlgorithm baseStepSize``, ``oms`` the
+    System's ``oms:FixedStepMaster stepSize``); ``step`` is their common value
+    (BenchError if they disagree or there is none).
+
+    Parameters
+    ----------
+    ssp : path
+        The SSP file.
+    """
+    try:
+        with zipfile.ZipFile(ssp) as z:
+            root = ET.fromstring(z.read("SystemStructure.ssd"))
+    except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError) as exc:
+        raise BenchError(f"{ssp}: not an SSP file with a SystemStructure.ssd ({exc})") from None
+    de = root.find(_q("ssd", "DefaultExperiment"))
+    if de is None or de.get("stopTime") is None:
+        raise BenchError(f"{ssp}: SystemStructure.ssd has no DefaultExperiment with a stopTime")
+    steps = {}
+    osp = de.find(".//" + _q("osp", "FixedStepAlgorithm"))
+    if osp is not None:
+        steps["osp"] = float(osp.get("baseStepSize"))
+    oms = root.find(_q("ssd", "System") + "//" + _q("oms", "FixedStepMaster"))
+    if oms is not None:
+        steps["oms"] = float(oms.get("stepSize"))
+    if not steps or len(set(steps.values())) > 1:
+        raise BenchError(f"{ssp}: SystemStructure.ssd gives no single fixed step "
+                         f"({steps or 'no osp:FixedStepAlgorithm, no oms:FixedStepMaster'})")
+    system = root.find(_q("ssd", "System"))
+    return {"name": root.get("name"), "system": system.get("name") if system is not None else None,
+            "start": float(de.get("startTime", "0")), "stop": float(de.get("stopTime")),
+            "step": next(iter(steps.values())), "steps": steps}
 
 
 def fmpy_parameter_set(ssp) -> object:
