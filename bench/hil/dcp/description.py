@@ -46,7 +46,11 @@ class SlaveVariable:
 @dataclass
 class SlaveDescription:
     """What a master needs to know of a slave: uuid, variables, time
-    resolution, control address, heartbeat (seconds, None: not monitored)."""
+    resolution, control address, heartbeat (seconds, None: not monitored), and
+    where it takes DAT_input_output: ``data_host`` (of the UDP_IPv4
+    ``DAT_input_output`` element; "" when not given), the ports listed as
+    ``AvailablePort`` (``data_ports``) and the ``AvailablePortRange`` bounds,
+    inclusive (``data_port_ranges``: ``[(from, to)]``)."""
 
     name: str
     uuid: _uuid.UUID
@@ -57,6 +61,8 @@ class SlaveDescription:
     port: int = 0
     heartbeat: float | None = None
     data_ports: list = field(default_factory=list)
+    data_port_ranges: list = field(default_factory=list)
+    data_host: str = ""
 
     def var(self, name: str) -> SlaveVariable:
         """The variable called ``name`` (KeyError with the slave's name if none)."""
@@ -72,6 +78,11 @@ class SlaveDescription:
     @property
     def Ts(self) -> float:
         return self.numerator / self.denominator
+
+    def accepts_data_port(self, port: int) -> bool:
+        """True if the description lists ``port`` for DAT_input_output (as
+        AvailablePort or inside an AvailablePortRange)."""
+        return port in self.data_ports or any(lo <= port <= hi for lo, hi in self.data_port_ranges)
 
 
 def fmu_uuid(guid: str) -> _uuid.UUID:
@@ -209,8 +220,13 @@ def parse_slave_description(text: str) -> SlaveDescription:
         hb = root.find("Heartbeat/MaximumPeriodicInterval")
         heartbeat = (int(hb.get("numerator")) / int(hb.get("denominator"))
                      if hb is not None else None)
-        ports = [int(p.get("port")) for p in
-                 root.findall("TransportProtocols/UDP_IPv4/DAT_input_output/AvailablePort")]
+        dio = "TransportProtocols/UDP_IPv4/DAT_input_output"
+        ports = [int(p.get("port")) for p in root.findall(f"{dio}/AvailablePort")]
+        ranges = [(int(r.get("from")), int(r.get("to")))
+                  for r in root.findall(f"{dio}/AvailablePortRange")]
+        if any(lo > hi for lo, hi in ranges):
+            raise ValueError(f"AvailablePortRange from > to: {ranges}")
+        dio_el = root.find(dio)
         variables = []
         back = {"Input": "input", "Output": "output", "Parameter": "parameter"}
         for el in root.findall("Variables/Variable"):
@@ -226,6 +242,7 @@ def parse_slave_description(text: str) -> SlaveDescription:
         return SlaveDescription(root.get("dcpSlaveName"), _uuid.UUID(root.get("uuid")), variables,
                                 num, den, ctrl.get("host", "") if ctrl is not None else "",
                                 int(ctrl.get("port", "0")) if ctrl is not None else 0,
-                                heartbeat, ports)
+                                heartbeat, ports, ranges,
+                                dio_el.get("host", "") if dio_el is not None else "")
     except (TypeError, ValueError, ZeroDivisionError) as exc:
         raise ValueError(f"not a valid DCP slave description ({exc})") from None
