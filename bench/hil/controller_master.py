@@ -233,6 +233,37 @@ def slave_descriptions(fmu_dir=None, backend="fmu", path=None):
     return out
 
 
+def data_address(desc, plant) -> tuple:
+    """Where the slave takes the commands (DAT_input_output): ``((host, port), why)``.
+
+    The port comes from the slave description's UDP_IPv4 ``DAT_input_output``
+    (DCP 1.0: the slave binds the port of CFG_source_network_information, which
+    must be one it lists): the control port if the description lists it (one
+    socket for both, as the bench's slave and DCPLib's share it), else the first
+    ``AvailablePort``, else the first port of the first ``AvailablePortRange``;
+    a description without data ports (or the master's own, port 0) gets the
+    control port.  The host is the element's ``host``, else that of the
+    control address ``plant`` (where the slave listens).
+
+    Parameters
+    ----------
+    desc : SlaveDescription
+        The slave's description.
+    plant : tuple
+        (host, port) of the slave's control socket.
+    """
+    host = desc.data_host if desc.data_host not in ("", "0.0.0.0") else plant[0]
+    ports = [p for p in desc.data_ports if p > 0]
+    if desc.accepts_data_port(plant[1]):
+        return (host, plant[1]), "the control port, which the slave description lists for data"
+    if ports:
+        return (host, ports[0]), "the first AvailablePort of the slave description"
+    if desc.data_port_ranges:
+        lo, hi = desc.data_port_ranges[0]
+        return (host, lo), f"the first port of the description's AvailablePortRange {lo}-{hi}"
+    return (host, plant[1]), "the control port (the description declares no data port)"
+
+
 # --- the master ---------------------------------------------------------------------
 
 class HilMaster:
@@ -252,6 +283,7 @@ class HilMaster:
         self.retries = retries
         self.retry_s = retry_s
         self.mute_after = mute_after
+        self.data_addr = plant       # where the commands go (data_address, at connect)
         self.seq = 0
         self.slave_state = None
         self.desc = None
@@ -462,9 +494,12 @@ class HilMaster:
         host, port = self.link.addr
         self.request(PduType.CFG_target_network_information, data_id=DATA_SENSORS,
                      transport_protocol=dcp.UDP_IPv4, port=port, ip=dcp.ip_to_u32(host))
+        self.data_addr, why = data_address(desc, self.plant)
+        self.log(f"data ports: commands to {self.data_addr[0]}:{self.data_addr[1]} ({why}); "
+                 f"outputs to {host}:{port}; control {self.plant[0]}:{self.plant[1]}")
         self.request(PduType.CFG_source_network_information, data_id=DATA_COMMAND,
-                     transport_protocol=dcp.UDP_IPv4, port=self.plant[1],
-                     ip=dcp.ip_to_u32(self.plant[0]))
+                     transport_protocol=dcp.UDP_IPv4, port=self.data_addr[1],
+                     ip=dcp.ip_to_u32(self.data_addr[0]))
         for name, value in self.plant_parameters().items():
             try:
                 v = desc.var(name)
@@ -609,7 +644,7 @@ class HilMaster:
                 u = side.compute(k, t, y, row)
                 row[-1] = k + base - ch.highest
                 if mute_k is None or k < mute_k:
-                    link.send_data(cmd.pack(k, (u,)), k)
+                    link.send_data(cmd.pack(k, (u,)), k, self.data_addr)
                 if self.heartbeat_ns:
                     self._heartbeat()
                 side.advance(t)
@@ -618,7 +653,7 @@ class HilMaster:
                 if (k + 1) % PHASE_BLOCK == 0 and block_min is not None:
                     pacer.t0_ns = block_min  # follow a drift either way
                     block_min = None
-        link.flush()
+        link.flush(self.data_addr)
         timing.wall_end_ns = clock()
         self.samples = k + 1 if not ended else k
         self.ended = ended
