@@ -1,10 +1,12 @@
-"""The HIL link against the DCPLib peers of ../shared/interop/dcp (issue 11).
+"""The HIL link against the DCPLib peers of ../shared/interop/dcp.
 
 - DCPLib's master (``xmaster``) reads the slave description that
   ``bench hil plant --describe`` writes and drives ``bench hil plant`` and
   ``bench hil rig`` through the whole state machine;
 - ``bench hil controller`` runs a session against DCPLib's slave (``xslave``,
-  serving the same description) without its lenient ``--default-scope``;
+  serving the same description) without its lenient ``--default-scope``, also
+  when the description's data port is not the control port (the master takes
+  the data port from the description);
 - ``probe.py``'s malformed and out-of-state PDUs get from ``bench hil plant``
   the answers DCPLib's slave gives (both are probed, the answers compared).
 
@@ -148,10 +150,10 @@ def test_rig_effects_become_rig_fmu_parameters():
 
 
 def test_cfg_clear_numbering_as_dcplib(tmp_path):
-    """xmaster --scope --clear: after the ACK of CFG_clear DCPLib's master numbers
-    from the register's id + 1, and every CFG_* after it is ACKed (not a replayed
-    answer).  CFG_clear clears the scopes too, so both DCPLib's slave and ours
-    then refuse STC_prepare with INCOMPLETE_CONFIG_SCOPE: the transcripts agree."""
+    """xmaster --scope --clear against the strict slaves (no --default-scope): after
+    the ACK of CFG_clear DCPLib's master numbers from the register's id + 1 and sends
+    CFG_scope again (a clear wipes the scopes), so every PDU of the session is ACKed,
+    0 NACKs, by DCPLib's slave and by ours alike: the transcripts agree."""
     port = _free_port()
     sd = _description_on(tmp_path, port)
     x = XSlave(sd, port)
@@ -162,14 +164,21 @@ def test_cfg_clear_numbering_as_dcplib(tmp_path):
     s = SlaveProcess(tmp_path)
     try:
         ours = _xmaster(s.sd, "--scope", "--clear", seconds=0.5)
+        rep = s.reports(1)[-1]
     finally:
         s.close()
-    assert _steps(ours) == _steps(ref)
     steps = _steps(ours)
-    after = steps[[w for w, _, _ in steps].index("CFG_clear") + 1:]
-    assert after[0] == ("CFG_time_res", "1", "RSP_ack")
-    assert all(r == "RSP_ack" for w, _, r in after if w.startswith("CFG_"))
-    assert ("STC_prepare", "12", "RSP_nack error=0x3007") in steps
+    assert steps == _steps(ref)
+    names = [w for w, _, _ in steps]
+    after = steps[names.index("CFG_clear") + 1:]
+    assert after[0] == ("CFG_scope(1, Init_Run_NRT)", "1", "RSP_ack")
+    assert [w for w, _, _ in after[:3]] == ["CFG_scope(1, Init_Run_NRT)",
+                                            "CFG_scope(2, Init_Run_NRT)", "CFG_time_res"]
+    nacks = [st for st in steps if st[2] != "RSP_ack"]
+    assert nacks == [] and "STC_prepare" in names and "STC_deregister" in names, steps
+    assert "slave state now ALIVE (as expected)" in ours and "expected " not in \
+        ours.replace("(as expected)", "")
+    assert rep["nacks"] == 0 and rep["ended"] == "deregistered"
 
 
 def test_dcplib_master_with_clear_against_the_lenient_scope(tmp_path):
@@ -261,3 +270,48 @@ def test_probe_gets_the_answers_dcplib_gives(tmp_path):
         ("STC_deregister seq 114", "<- RSP_ack resp_seq=114 sender=1"),
         ("STC_deregister seq 114", "<- NTF_state_changed sender=1 state=0x00"),
     ]
+
+
+def _with_data_ports(sd, out, ports_xml):
+    """``sd`` with its DAT_input_output ports replaced by ``ports_xml``."""
+    text = Path(sd).read_text()
+    new, n = re.subn(r'<AvailablePort port="\d+" */>', ports_xml, text)
+    assert n == 1, text
+    out.write_text(new)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["AvailablePort", "AvailablePortRange"])
+def test_controller_takes_the_data_port_from_the_slave_description(tmp_path, kind):
+    """DCPLib's strict slave listens for control on one port while its description
+    declares another for data: the master configures the command data id on that
+    port (CFG_source_network_information), sends its samples there, says so, and
+    the whole session is ACKed; the slave steps on the commands it received."""
+    port, data = _free_port(), _free_port()
+    while data == port:
+        data = _free_port()
+    ports_xml = (f'<AvailablePort port="{data}" />' if kind == "AvailablePort"
+                 else f'<AvailablePortRange from="{data}" to="{data}" />')
+    sd = _with_data_ports(_description_on(tmp_path, port), tmp_path / "split.xml", ports_xml)
+    x = XSlave(sd, port)
+    try:
+        p = subprocess.run([sys.executable, "-m", "bench", "hil", "controller", "--plant",
+                            f"127.0.0.1:{port}", "--slave-description", str(sd), "--duration",
+                            "1", "--out", str(tmp_path / "out")], cwd=ROOT, env=_env(),
+                           capture_output=True, text=True, timeout=120)
+    finally:
+        log = x.close()
+    assert p.returncode == 0, p.stderr + log[-3000:]
+    assert f"data ports: commands to 127.0.0.1:{data} (the first " in p.stderr, p.stderr
+    assert f"control 127.0.0.1:{port}" in p.stderr
+    assert "RSP_nack" not in log and "INVALID_NETWORK_INFORMATION" not in log
+    # CFG_source_network_information (type 0x26; seq, receiver, data id 1, UDP_IPv4,
+    # then the port, little-endian) names the data port
+    cfg = re.search(r"\[xslave\] rx \(13 B\): 26 (?:[0-9A-F]{2} ){3}01 00 00 ([0-9A-F]{2}) "
+                    r"([0-9A-F]{2})", log)
+    assert cfg and int(cfg.group(2) + cfg.group(1), 16) == data, log[:3000]
+    # the commands arrived there: DAT_input_output received, the slave stepped on u != 0
+    assert re.search(r"\[xslave\] rx \(13 B\): F0 ", log)
+    us = [float(u) for u in re.findall(r"\[xslave\] step \d+ u=(\S+)", log)]
+    assert len(us) >= 2 and any(u != 0.0 for u in us[1:]), us
+    assert "state_id=ALIVE" in log.split("STC_deregister")[-1]
