@@ -114,6 +114,18 @@ def test_the_step_comes_from_the_annotation(tmp_path, home):
     assert s["fixed"] and s["step"] == pytest.approx(0.004, rel=1e-12) and s["steps"] == exp.n - 1
 
 
+def test_a_scenario_name_that_is_no_identifier(tmp_path, home):
+    """OMSimulator refuses a model name with a dot ("position_sine_8.5hz" is not a
+    valid ident): the SSD's names are identifiers, the scenario's name is in the
+    System's description, and the run matches the Jacobi loop."""
+    path, exp = ssp.write_ssp("position_sine_8.5hz", tmp_path / "s85.ssp", duration=0.3)
+    de = ssp.default_experiment(path)
+    assert de["name"] == de["system"] == "position_sine_8_5hz"
+    rec = omsimulator.omsimulator_record(path, exp, api="cli", home=home)
+    d = cosim.relative_difference(rec, cosim.run_jacobi(exp), COLS)
+    assert max(d.values()) <= PRINTED, d
+
+
 def test_events_emitted_twice_are_read_once(system, tmp_path, home):
     """With event emission on (OMSimulator's default) every time is written twice:
     before and after the outputs are passed to the connected inputs.  read_result

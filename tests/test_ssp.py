@@ -120,6 +120,14 @@ def test_archive_layout_and_subset(system):
         "steps": {"osp": 0.002, "oms": 0.002}}
 
 
+def test_names_are_identifiers():
+    assert ssp.identifier("position_sine_8.5hz") == "position_sine_8_5hz"
+    assert ssp.identifier("step_rise_0.15s") == "step_rise_0_15s"
+    assert ssp.identifier("my-pi.v2") == "my_pi_v2" and ssp.identifier("2dof") == "s_2dof"
+    assert ssp.identifier("NonlinearController") == "NonlinearController"
+    assert ssp.identifier("bütow") == "b_tow"
+
+
 def test_default_experiment_errors(tmp_path):
     bad = tmp_path / "not.ssp"
     bad.write_text("plain text")

@@ -53,6 +53,7 @@ Ecos, fmpy, and the Jacobi scheme through fmpy) and
 :mod:`bench.interop.tools`; the Model Exchange loop in
 :mod:`bench.interop.me_loop`.
 """
+import re
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -64,7 +65,7 @@ from bench.experiment.experiment import CONTROLLER_IO, PLANT_OUTPUTS, Experiment
 from bench.fmi.freshness import ensure_fmus
 from bench.fmi.unit import fmu_path
 
-__all__ = ["NS", "PARAMETER_SET", "STEP_NS", "TARGETS", "DEFAULT_TARGET", "components",
+__all__ = ["NS", "PARAMETER_SET", "STEP_NS", "TARGETS", "DEFAULT_TARGET", "identifier", "components",
            "connections", "system_description", "write_ssp", "default_experiment",
            "fmpy_parameter_set", "experiment_of"]
 
@@ -110,11 +111,27 @@ def _role_models(exp):
     return {"plant": "HydraulicPlant", "controller": exp.controller_fmu}
 
 
+def identifier(name: str) -> str:
+    """``name`` as an identifier (letters, digits, underscores; not starting with a
+    digit): the names of the SSD, its System and its Components.  OMSimulator
+    joins them with dots into its names and refuses any other ("is not a valid
+    ident"): position_sine_8.5hz becomes position_sine_8_5hz.
+
+    Parameters
+    ----------
+    name : str
+        A scenario's name or a plug-in FMU's file stem.
+    """
+    out = re.sub(r"\W", "_", str(name), flags=re.ASCII)
+    return out if out[:1].isalpha() or out[:1] == "_" else f"s_{out}"
+
+
 def _component_names(exp, fmus):
-    """{model: component name}: the model's name, or a plug-in FMU's file stem."""
+    """{model: component name}: the model's name, or a plug-in FMU's file stem (as an
+    :func:`identifier`)."""
     names = {m: m for m in ("Trajectory", exp.controller_fmu, "HydraulicPlant")}
     for role, path in (fmus or {}).items():
-        names[_role_models(exp)[role]] = Path(path).stem
+        names[_role_models(exp)[role]] = identifier(Path(path).stem)
     return names
 
 
@@ -205,17 +222,18 @@ def system_description(exp, fmus, name=None, plug_ins=None, maps=None, extra=Non
     fmus : dict
         ``{model: FMU file}`` (read for the variables' types and units).
     name : str, optional
-        System name (default: the scenario's).
+        System name (default: the scenario's), written as an :func:`identifier`.
     plug_ins, maps, extra : dict, optional
         Plug-in FMUs ``{"plant"|"controller": path}``, their variable names and
         their own parameters (see :func:`components`).
     """
-    name = name or exp.scenario.name
+    name = identifier(name or exp.scenario.name)
     stop = (exp.n - 1) * exp.Ts
     root = ET.Element(_q("ssd", "SystemStructureDescription"), {"version": "1.0", "name": name})
     system = ET.SubElement(root, _q("ssd", "System"), {
-        "name": name, "description": f"{exp.scenario.description}; controller {exp.controller}, "
-                                     f"friction estimate {exp.friction}, rig {exp.rig.source}"})
+        "name": name, "description": f"scenario {exp.scenario.name}: {exp.scenario.description}; "
+                                     f"controller {exp.controller}, friction estimate "
+                                     f"{exp.friction}, rig {exp.rig.source}"})
     elements = ET.SubElement(system, _q("ssd", "Elements"))
     conns = connections(exp, plug_ins, maps)
     for comp, model, params in components(exp, plug_ins, maps, extra):
