@@ -24,6 +24,7 @@ MODULES = [
     "bench.schemes.radau",
     "bench.verify.reference", "bench.verify.tube", "bench.verify.check",
     "bench.interop.ssp", "bench.interop.cosim", "bench.interop.me_loop",
+    "bench.interop.omsimulator", "bench.interop.tools",
     "bench.metrics",
 ]
 

@@ -43,6 +43,8 @@ from pathlib import Path
 import numpy as np
 from hydroservo.errors import BenchError
 
+from bench.experiment.experiment import Record
+
 __all__ = ["API", "install_dir", "version", "read_result", "run_cli", "run_python",
            "omsimulator_record"]
 
@@ -232,7 +234,7 @@ def run_python(ssp, result, stop, python=None, env=None, home=None, timeout=600.
     return dict(json.loads(line[6:]), log=log)
 
 
-def omsimulator_record(ssp, exp, api: str = "cli", env=None, python=None, home=None):
+def omsimulator_record(ssp, exp, api: str = "cli", env=None, python=None, home=None) -> Record:
     """A :class:`bench.experiment.experiment.Record` (the layout of
     :func:`bench.interop.cosim.run_jacobi`) from an OMSimulator run of the SSP
     written for ``exp``.

@@ -44,7 +44,7 @@ def _needs(module, what):
                          + (", and Debian's libtbb12" if what == "ecos" else "") + ")") from None
 
 
-def run_tool(tool, ssp, exp, fmus=None, env=None, python=None):
+def run_tool(tool, ssp, exp, fmus=None, env=None, python=None) -> object:
     """Run the SSP in ``tool``; a Record (or, for fmpy, ``{name: array}``) with
     ``time`` (the tool's times) and the outputs of the bench's layout.
 
