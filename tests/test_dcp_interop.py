@@ -200,19 +200,26 @@ def test_dcplib_master_with_clear_against_the_lenient_scope(tmp_path):
     assert rep["ended"] == "deregistered" and rep["nacks"] == 0 and rep["steps"] > 200
 
 
+def _controller_against_xslave(sd, port, out):
+    """``bench hil controller`` (1 s, --slave-description sd) against DCPLib's slave
+    serving ``sd`` on ``port``; (the controller's CompletedProcess, the slave's log)."""
+    x = XSlave(sd, port)
+    try:
+        p = subprocess.run([sys.executable, "-m", "bench", "hil", "controller", "--plant",
+                            f"127.0.0.1:{port}", "--slave-description", str(sd), "--duration",
+                            "1", "--out", str(out)], cwd=ROOT, env=_env(),
+                           capture_output=True, text=True, timeout=120)
+    finally:
+        log = x.close()
+    return p, log
+
+
 def test_controller_runs_a_session_against_dcplib_slave(tmp_path):
     """``bench hil controller`` against DCPLib's slave, without --default-scope:
     every PDU ACKed, the whole run, back to ALIVE."""
     port = _free_port()
     sd = _description_on(tmp_path, port)
-    x = XSlave(sd, port)
-    try:
-        p = subprocess.run([sys.executable, "-m", "bench", "hil", "controller", "--plant",
-                            f"127.0.0.1:{port}", "--slave-description", str(sd), "--duration",
-                            "1", "--out", str(tmp_path / "out")], cwd=ROOT, env=_env(),
-                           capture_output=True, text=True, timeout=120)
-    finally:
-        log = x.close()
+    p, log = _controller_against_xslave(sd, port, tmp_path / "out")
     assert p.returncode == 0, p.stderr + log[-3000:]
     assert "RSP_nack" not in log
     assert "state_id=ALIVE" in log.split("STC_deregister")[-1]
@@ -293,14 +300,7 @@ def test_controller_takes_the_data_port_from_the_slave_description(tmp_path, kin
     ports_xml = (f'<AvailablePort port="{data}" />' if kind == "AvailablePort"
                  else f'<AvailablePortRange from="{data}" to="{data}" />')
     sd = _with_data_ports(_description_on(tmp_path, port), tmp_path / "split.xml", ports_xml)
-    x = XSlave(sd, port)
-    try:
-        p = subprocess.run([sys.executable, "-m", "bench", "hil", "controller", "--plant",
-                            f"127.0.0.1:{port}", "--slave-description", str(sd), "--duration",
-                            "1", "--out", str(tmp_path / "out")], cwd=ROOT, env=_env(),
-                           capture_output=True, text=True, timeout=120)
-    finally:
-        log = x.close()
+    p, log = _controller_against_xslave(sd, port, tmp_path / "out")
     assert p.returncode == 0, p.stderr + log[-3000:]
     assert f"data ports: commands to 127.0.0.1:{data} (the first " in p.stderr, p.stderr
     assert f"control 127.0.0.1:{port}" in p.stderr

@@ -51,7 +51,7 @@ __all__ = ["API", "install_dir", "version", "read_result", "run_cli", "run_pytho
 #: The two ways into OMSimulator: its command line and its Python package.
 API = ("cli", "python")
 #: The Python side of :func:`run_python` (runs in the child interpreter; argv: SSP file,
-#: result file, stop time, System name): the README's Capi recipe, plus the step read back.
+#: result file, stop time, System name): oms_importFile through Capi, the step read back.
 _PYTHON_RUN = r'''
 import ctypes, json, sys
 from OMSimulator import Capi
