@@ -306,3 +306,21 @@ def test_paper_package_and_controller_document_their_api(name):
     tests/test_api.py, applied to the paper package and the controller)."""
     from test_api import test_module_declares_all_and_documents_its_api as check
     check(name)
+
+
+def test_run_batch_equals_runs_one_at_a_time():
+    """The tuning scan's batch (one simulate_batch call) gives the records of the
+    rig emulator's single runs, sensor noise drawn in the same order."""
+    import numpy as np
+    from hydroservo.rig import nominal_rig
+
+    from bench.apps.paper import studies
+    from bench.emulator import RigEmulator, Sensors
+    rig = nominal_rig()
+    scs = [studies.tune_scenario(x0, d, kP) for x0, d, kP in
+           ((0.05, 0.01, 100.0), (0.61, -0.01, 252.0), (1.17, -0.02, 20.0))]
+    a = RigEmulator(rig, {}, Sensors.for_rig(rig), seed=3)
+    b = RigEmulator(rig, {}, Sensors.for_rig(rig), seed=3)
+    batch = studies.run_batch(a, scs)
+    for sc, rec in zip(scs, batch):
+        assert np.array_equal(rec, b.run(sc))

@@ -5,13 +5,17 @@ import math
 import time
 from dataclasses import replace
 
-from bench.emulator import RigEmulator, Sensors
+import numpy as np
+from hydroservo import closed_loop
+
+from bench.emulator import RigEmulator, Sensors, sensor_offsets
 
 from .catalogue import catalogue, quick_durations
 from .measures import oscillates, run_metrics, settling
 
 __all__ = ["FMU_CHECK_NAMES", "TUNE_GAINS", "TUNE_POSITIONS", "STIFF_OUTER_HZ", "SEEDS",
-           "QUICK_SEEDS", "run_item", "check_fmus", "tune_p", "paper_gain", "step_settling",
+           "QUICK_SEEDS", "run_item", "check_fmus", "run_batch", "tune_scenario", "step_distance",
+           "tune_grid", "tune_p", "paper_gain", "step_settling",
            "p_context", "attribution"]
 
 #: The FMUs the agreement check runs.
@@ -87,10 +91,78 @@ def check_fmus(rig, scenario, say) -> dict:
         return {"scenario": scenario.name, "error": str(exc)}
 
 
-def tune_p(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01) -> dict:
-    """The paper's tuning of the P gain (section VIII.B): raise kP until the
-    response to a small smooth step oscillates; per position along the stroke
-    the smallest oscillating gain (inf if none of ``gains`` does).
+def run_batch(emu, scenarios, controller=None, friction=None, model=None) -> np.ndarray:
+    """Records of many scenarios of one length on the rig ``emu`` in one call of the
+    compiled batch loop (:func:`hydroservo.closed_loop.simulate_batch`, run over the
+    cores): the runs :meth:`RigEmulator.run` gives one at a time, noise drawn in order.
+
+    Parameters
+    ----------
+    emu : RigEmulator
+        The rig.
+    scenarios : sequence of Scenario
+        The scenarios, all of the same duration.
+    controller, friction : str or None
+        Controller and friction estimate (default: each scenario's).
+    model : dict or None
+        Controller overrides.
+    """
+    Ts = emu.rig.Ts
+    n = {sc.n_samples(Ts) for sc in scenarios}
+    if len(n) != 1:
+        raise ValueError(f"run_batch needs scenarios of one duration, got {sorted(n)} samples")
+    n = n.pop()
+    Pc = np.array([sc.controller_vector(emu.rig, controller, friction, **(model or {}))
+                   for sc in scenarios])
+    Pt = np.array([sc.trajectory_vector() for sc in scenarios])
+    y0 = np.array([emu.initial_state(sc.initial_state(emu.P)) for sc in scenarios])
+    off = sensor_offsets(emu.effects)[None, :]
+    noise = np.array([emu.sensors.noise(n, emu.rng) + off for _ in scenarios])
+    return closed_loop.simulate_batch(np.tile(emu.P, (len(scenarios), 1)), Pc, Pt, y0, 0, n, Ts, emu.n_sub,
+                                      emu.sensors.vector(), noise)
+
+
+def tune_scenario(x0, distance, kP) -> object:
+    """The P tuning run: a smooth step of ``distance`` (m) in 0.15 s from rest at
+    ``x0`` (m), starting at 0.1 s, 1.5 s long, P controller at gain ``kP`` (1/m).
+
+    Parameters
+    ----------
+    x0 : float
+        Start position, m.
+    distance : float
+        Step, m (signed).
+    kP : float
+        P gain, 1/m.
+    """
+    from bench.experiment.scenarios import Scenario
+    return Scenario("tune_p", "P tuning step", "moves", "p", 1.5, float(x0),
+                    {"moves": [[0.1, float(distance), 0.15]], "gains": {"kP": float(kP)}})
+
+
+def step_distance(x0, stroke, step, direction=0) -> float:
+    """The signed tuning step at x0: towards mid-stroke (``direction`` 0: extending
+    below half the stroke, retracting from it on), or extending (+1) / retracting (-1).
+
+    Parameters
+    ----------
+    x0 : float
+        Start position, m.
+    stroke : float
+        Cylinder stroke, m.
+    step : float
+        Step size, m (> 0).
+    direction : int
+        0 towards mid-stroke, +1 extending, -1 retracting.
+    """
+    if direction == 0:
+        return step if x0 < 0.5 * stroke else -step
+    return step if direction > 0 else -step
+
+
+def tune_grid(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01, direction=0) -> dict:
+    """Whether the tuning step oscillates at every (position, gain): {x0: [bool per gain]}
+    (one batch of runs; an oscillation is :func:`.measures.oscillates` after 0.9 s).
 
     Parameters
     ----------
@@ -102,21 +174,44 @@ def tune_p(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01) -> dict:
         Step start positions, m.
     step : float
         Step size, m.
+    direction : int
+        0 towards mid-stroke, +1 extending, -1 retracting (:func:`step_distance`).
     """
-    from bench.experiment.scenarios import Scenario
     s = emu.rig["stroke"]
-    out = {}
-    for x0 in positions:
-        d = step if x0 < 0.5 * s else -step
-        ku = math.inf
-        for kP in gains:
-            sc = Scenario("tune_p", "P tuning step", "moves", "p", 1.5, float(x0),
-                          {"moves": [[0.1, d, 0.15]], "gains": {"kP": float(kP)}})
-            if oscillates(emu.run(sc), 0.9):
-                ku = kP
-                break
-        out[float(x0)] = ku
+    cases = [(float(x0), float(kP)) for x0 in positions for kP in gains]
+    recs = run_batch(emu, [tune_scenario(x0, step_distance(x0, s, step, direction), kP)
+                           for x0, kP in cases])
+    out = {float(x0): [] for x0 in positions}
+    for (x0, _), rec in zip(cases, recs):
+        out[x0].append(oscillates(rec, 0.9))
     return out
+
+
+def tune_p(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01, direction=0) -> dict:
+    """The paper's tuning of the P gain (section VIII.B): raise kP until the
+    response to a small smooth step oscillates; per position along the stroke
+    the smallest oscillating gain (inf if none of ``gains`` does).
+
+    With Coulomb friction this is a friction-limited threshold for that step
+    (the linearized loop has no stable gain, :mod:`bench.linearization`), not
+    a linear ultimate gain.
+
+    Parameters
+    ----------
+    emu : RigEmulator
+        The rig.
+    gains : sequence of float
+        Scanned gains, 1/m, rising.
+    positions : sequence of float
+        Step start positions, m.
+    step : float
+        Step size, m.
+    direction : int
+        0 towards mid-stroke, +1 extending, -1 retracting (:func:`step_distance`).
+    """
+    grid = tune_grid(emu, gains, positions, step, direction)
+    return {x0: next((float(g) for g, o in zip(gains, osc) if o), math.inf)
+            for x0, osc in grid.items()}
 
 
 def paper_gain(ku, gains=TUNE_GAINS) -> float | None:
