@@ -102,25 +102,29 @@ def test_pressure_spectrum_finds_a_synthetic_line_wave():
 
 FIGURES = ("fig03_04_simulated_friction.png", "fig07_10_force_tracking.png",
            "fig11_13_friction_estimates.png", "fig14_15_p_pd.png",
-           "fig13_16_19_bandwidth.png", "fig20_23_steps.png", "fig24_26_path.png")
+           "fig13_16_19_bandwidth.png", "fig20_23_steps.png", "fig24_26_path.png",
+           "p_tuning_stroke.png")
 
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
-    """The command run once (quick, no FMU check): (out dir, stdout)."""
+    """The command run once (quick, quiet, no FMU check): (out dir, stdout, stderr)."""
     import contextlib
     import io
     out = tmp_path_factory.mktemp("paper") / "paper"
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        assert main(["paper", "--quick", "--no-fmu-check", "--out", str(out)]) == 0
-    return out, buf.getvalue()
+    buf, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(err):
+        assert main(["paper", "--quick", "-q", "--no-fmu-check", "--out", str(out)]) == 0
+    return out, buf.getvalue(), err.getvalue()
 
 
 def test_command_writes_report(report):
-    out, text = report
-    assert "report:" in text and str((out / "index.html").resolve()) in text
-    assert "[" in text and "/" in text  # progress lines
+    """paper --quick -q: stdout holds the result paths and nothing else; no progress at all."""
+    out, text, err = report
+    assert str((out / "index.html").resolve()) in text
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    assert [ln.split(":")[0] for ln in lines] == ["results.json", "metrics.csv", "report"], lines
+    assert err == ""
     page = (out / "index.html").read_text(encoding="utf-8")
     assert "Headline claims" in page
     pngs = sorted(p.name for p in out.glob("*.png"))
@@ -153,7 +157,7 @@ def test_figures_are_2x_with_readable_legends(res, tmp_path):
 def test_each_figure_sits_with_its_claims(report):
     """Each figure is inside the section of the page that holds its claims or sentences."""
     import re
-    out, _ = report
+    out, _, _ = report
     page = (out / "index.html").read_text(encoding="utf-8")
     sections = dict(re.findall(r"<section id='(\w+)'>(.*?)</section>", page, flags=re.S))
     for name in FIGURES:
@@ -166,7 +170,7 @@ def test_each_figure_sits_with_its_claims(report):
 def test_no_zero_settling_and_units_in_all_runs(report):
     """No "settling 0.000 s": a run inside the band when the move ends says so;
     the "All runs" table names the unit of each metric."""
-    out, text = report
+    out, text, _ = report
     page = (out / "index.html").read_text(encoding="utf-8")
     assert "0.000 s" not in page and "0.000 s" not in text
     assert "inside the band when the move ends" in page
@@ -182,7 +186,7 @@ def test_results_json_and_metrics_csv(report):
     numpy and the csv module."""
     import csv
     import json
-    out, _ = report
+    out, _, _ = report
     data = json.loads((out / "results.json").read_text())
     keys = [c["key"] for c in data["claims"]]
     assert keys == [c.key for c in paper_claims.CLAIMS]
@@ -208,9 +212,10 @@ def test_quick_gives_no_nan(report):
     """--quick: every headline value is a number (no NaN, no n/a): the force runs
     keep two periods after the fit's settle time."""
     import json
-    out, _ = report
+    import re
+    out, _, _ = report
     page = (out / "index.html").read_text(encoding="utf-8")
-    assert "n/a" not in page and "nan" not in page.lower().replace("nonlinear", "")
+    assert "n/a" not in page and not re.search(r"\bnan\b", page.lower())
     data = json.loads((out / "results.json").read_text())
     for row in data["claims"]:
         for col in ("nominal", "rig"):
@@ -298,6 +303,7 @@ def test_report_is_put_in_place_as_one_set(tmp_path):
 
 @pytest.mark.parametrize("name", [
     "bench.apps.paper.catalogue", "bench.apps.paper.measures", "bench.apps.paper.studies",
+    "bench.apps.paper.tuning", "bench.apps.paper.tuning_report", "bench.apps.paper.verdicts",
     "bench.apps.paper.claims", "bench.apps.paper.figures", "bench.apps.paper.page",
     "bench.apps.paper.results", "bench.apps.paper.run", "bench.apps.paper.screenshot",
     "hydroservo.controller"])
@@ -324,3 +330,122 @@ def test_run_batch_equals_runs_one_at_a_time():
     batch = studies.run_batch(a, scs)
     for sc, rec in zip(scs, batch):
         assert np.array_equal(rec, b.run(sc))
+
+
+def test_progress_goes_to_stderr(capsys):
+    """run_paper's default progress: a line on stderr, none with -q; stdout stays clean."""
+    import inspect
+
+    from bench.progress import set_verbosity
+    assert inspect.signature(paper.run_paper).parameters["progress"].default is paper.progress_note
+    paper.progress_note("[ 1/42] nominal force_2hz", flush=True)
+    set_verbosity(-1)
+    try:
+        paper.progress_note("hidden")
+    finally:
+        set_verbosity(0)
+    cap = capsys.readouterr()
+    assert cap.out == "" and cap.err == "[ 1/42] nominal force_2hz\n"
+
+
+def test_every_claim_has_a_verdict_with_its_tolerance(report):
+    """results.json: every claim carries a verdict, the tolerance that decided it and a note;
+    a claim the paper gives a statement for is never n/a; the three that differ from the
+    paper (P tuning, path peak error, line waves) say so."""
+    import json
+
+    from bench.apps.paper import verdicts
+    out, _, _ = report
+    data = json.loads((out / "results.json").read_text())
+    assert set(verdicts.VERDICT_RULES) == {c.key for c in paper_claims.CLAIMS}
+    rows = {c["key"]: c for c in data["claims"]}
+    for key, row in rows.items():
+        assert row["verdict"] in verdicts.LEVELS, key
+        assert row["verdict_note"], key
+        assert (row["verdict"] == "no paper value") == (row["paper"] == "-"), key
+        if row["verdict"] != "no paper value":
+            assert row["tolerance"] and row["tolerance"] != "-", key
+    assert rows["p_tuning"]["verdict"] == "not reproduced"
+    assert "mid-stroke" in rows["p_tuning"]["verdict_note"]
+    assert rows["path_ratio"]["verdict"] in ("partly", "not reproduced")
+    assert "not 10 %" in rows["path_ratio"]["verdict_note"]
+    assert rows["waves"]["verdict"] in ("partly", "not reproduced")
+    assert "sensor noise" in rows["waves"]["verdict_note"] or "no peak" in rows["waves"]["verdict_note"]
+    page = (out / "index.html").read_text(encoding="utf-8")
+    assert "verdict (decided on the emulated rig)" in page and "not reproduced" in page
+
+
+def test_p_tuning_claim_carries_the_study(report):
+    """The p_tuning claim: explanation, ku_simulated and linear_analysis at >= 10 positions,
+    in SI with units; the figures the analysis stands on (omega_h 17 Hz mid-stroke, 33 Hz at
+    x = 0.05 m, 27 Hz at 1.17 m; Kv within 0.25-0.45 m/s; a growing linear loop everywhere)."""
+    import json
+    out, _, _ = report
+    row = next(c for c in json.loads((out / "results.json").read_text())["claims"]
+               if c["key"] == "p_tuning")
+    assert "friction-limited threshold" in row["explanation"]
+    assert "not a linear ultimate gain" in row["explanation"]
+    ku = {float(x): k for x, k in row["ku_simulated"].items()}
+    lin = {float(x): r for x, r in row["linear_analysis"].items()}
+    assert len(ku) >= 10 and len(lin) >= 10
+    assert row["ku_simulated_units"] == {"position": "m", "kP": "1/m"}
+    assert row["linear_analysis_units"]["omega_h"] == "rad/s"
+    assert min(ku, key=lambda x: ku[x] or 1e9) not in (min(ku), max(ku))   # not at an end
+    assert ku[0.61] < ku[0.05] and ku[0.61] < ku[1.17]
+    assert abs(lin[0.61]["f_h"] - 17.1) < 0.3 and abs(lin[0.05]["f_h"] - 33.2) < 0.3
+    assert abs(lin[1.17]["f_h"] - 27.4) < 0.3
+    for r in lin.values():
+        assert r["omega_h"] == pytest.approx(2 * math.pi * r["f_h"])
+        assert 0.25 < r["Kv"] < 0.45 and r["growth_rate"] > 0.0
+        assert r["Kc1"] == 0.0 and r["Kc2"] == 0.0
+    assert row["linear_analysis_kP"] < min(k for k in ku.values() if k)
+
+
+def test_tuning_study_invariants(res):
+    """More Coulomb friction never lowers the threshold; without it the scan's lowest gains
+    oscillate (the linear loop grows at every gain); the 1 cm step rings the stiff ends less
+    than mid-stroke while the velocity that outgrows friction hardly changes."""
+    tu = res.tuning
+    assert len(tu["baseline"]) >= 12
+    cou = tu["coulomb"]
+    for x in tu["variation_positions"]:
+        assert cou[0.0][x] <= cou[0.5][x] <= cou[1.0][x] <= cou[2.0][x], x
+        assert cou[0.0][x] <= 40.0, x
+    ring, lin = tu["ring"], tu["linear"]
+    xs = sorted(ring)
+    mid = max(ring[x] for x in xs if 0.3 < x < 0.9)
+    assert ring[xs[0]] < 0.5 * mid and ring[xs[-1]] < 0.5 * mid
+    vf = [lin[x]["v_friction"] for x in xs]
+    assert max(vf) < 1.5 * min(vf)
+    assert all(ring[x] < lin[x]["v_friction"] for x in xs)  # at the kept gain nothing outgrows it
+
+
+def test_sentence_counts_come_from_the_data(res):
+    """The seed sentences count what ran: the catalogue's run plus the seeded reruns, and
+    the stiffer loop's seeded reruns (no '11 realisations' beside 'all 10')."""
+    import re
+    pc = res.p_context
+    text = " ".join(s for _, s in res.differences)
+    n = int(re.search(r"Over (\d+) sensor-noise realisations", text).group(1))
+    m = int(re.search(r"and (\d+) seeded reruns\)", text).group(1))
+    assert n == len(pc["seeds"]["p"]) and m == n - 1
+    k = re.search(r"the (\d+) seeded reruns|all (\d+) seeded reruns", text)
+    assert int(k.group(1) or k.group(2)) == len(pc["stiff"]["seeds"]) == m
+
+
+def test_friction_tables_are_named(report, tmp_path, capsys):
+    """The report's table row and results.json name each column's friction table, and the
+    run command's summary names the one it used (the core's default Fig. 6-shaped table)."""
+    import json
+    out, _, _ = report
+    data = json.loads((out / "results.json").read_text())
+    tables = data["friction_tables"]
+    assert set(tables) == {"nominal", "rig", "bench run", "units"}
+    for k in ("nominal", "rig", "bench run"):
+        assert len(tables[k]["v"]) == len(tables[k]["g"]) == 8 and tables[k]["what"]
+    assert max(abs(g) for g in tables["nominal"]["g"]) == pytest.approx(400.0)
+    row = next(c for c in data["claims"] if c["key"] == "friction_table")
+    assert "DEFAULT_TABLE" in row["claim"] and "identified" in row["claim"]
+    assert main(["run", "position_sine_2hz", "--in-process", "--no-plot", "--out", str(tmp_path)]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "friction estimate table (the core's default Fig. 6-shaped table" in last

@@ -96,7 +96,11 @@ def run(args):
     steady_txt = (f", steady state {steady * scale:.4g} {shown} (from "
                   f"{summary['steady_state_from']:.3g} s)" if steady is not None
                   else ", no steady state")
+    table = ("table set by --set g_v_i/g_f_i" if any(k.startswith(("g_v_", "g_f_")) for k in exp.overrides)
+             else "the core's default Fig. 6-shaped table, hydroservo.controller.DEFAULT_TABLE_V/_F")
+    fr = (f", friction estimate {exp.friction}" + (f" ({table})" if exp.friction == "table" else "")
+          if exp.controller == "nonlinear" else "")
     print(f"{scenario.name}: {what} tracking error max {summary['max_error'] * scale:.4g} {shown}"
           f"{steady_txt}, rms {summary['rms_error'] * scale:.4g} {shown} over "
-          f"{rec.meta['duration']:g} s ({exp.controller}, {rec.meta.get('runner')}{speed})")
+          f"{rec.meta['duration']:g} s ({exp.controller}{fr}, {rec.meta.get('runner')}{speed})")
     return 0

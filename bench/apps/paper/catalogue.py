@@ -274,6 +274,8 @@ class PaperResult:
     waves: dict = None
     attribution: dict = None
     p_context: dict = None
+    tuning: dict = None
+    tables: dict = field(default_factory=dict)
     linear_gains: dict = field(default_factory=dict)
     outputs: dict = field(default_factory=dict)
 

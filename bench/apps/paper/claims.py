@@ -28,8 +28,10 @@ from bench.emulator import Sensors
 from .catalogue import FORCE_FREQS, FRICTION_LEVELS, POSITION_FREQS, TABLE_SLOPE_LIMIT, fmt_freq
 from .measures import SETTLE_BAND, WAVE_BAND, WAVE_DETECT, path_ratio, rest_error, settling, step_size
 from .studies import TUNE_POSITIONS
+from .verdicts import verdict
 
 __all__ = ["PAPER", "UNITS", "Quantity", "Claim", "Sentence", "claim_table", "CLAIMS", "SENTENCES",
+           "FRICTION_TABLES", "TABLE_USED",
            "fmt_value", "claims", "differences", "claims_json", "SECTIONS"]
 
 #: The paper's statements, as numbers where it gives numbers.
@@ -48,6 +50,7 @@ Quantity = namedtuple("Quantity", "name unit fmt")
 #: The report's sections (figure groups), in page order: key, title.
 SECTIONS = (
     ("steps", "Step response (Figs. 20-23)"),
+    ("tuning", "P tuning along the stroke (section VIII.B)"),
     ("path", "Path tracking (Figs. 24-26)"),
     ("bandwidth", "Bandwidth (Figs. 13, 16-19)"),
     ("friction", "Friction estimates (Figs. 11-13)"),
@@ -199,6 +202,17 @@ def _waves(res, col):
     return out
 
 
+#: Which friction table each column's "table" runs use (``bench run`` uses a third one).
+FRICTION_TABLES = {
+    "nominal": "the nominal plant's own friction (Coulomb only) sampled at the breakpoints SIM_TABLE_V",
+    "rig": "the table identified on the emulated rig (constant-command runs, Fig. 6)",
+    "bench run": "the core's default Fig. 6-shaped table (hydroservo.controller.DEFAULT_TABLE_V/_F, "
+                 "stiction peaks above the nominal plant's Coulomb level)",
+}
+TABLE_USED = ("friction tables: nominal model: " + FRICTION_TABLES["nominal"] + "; emulated rig: "
+              + FRICTION_TABLES["rig"] + "; 'bench run' uses " + FRICTION_TABLES["bench run"]
+              + ", hence its larger error on the nominal plant")
+
 S = Quantity("settling", "s", "{:.3f}")
 MM = "{:.3f}"
 
@@ -217,9 +231,11 @@ def claim_table() -> list:
               _paper_gain, cell="{settling} (kP = {kP})"),
         Claim("settling_proposed", "steps", "settling time, proposed controller (same steps and band)",
               "about 0.14 s", (S,), lambda r, c: _settle(r, c, "proposed")),
-        Claim("p_tuning", "steps",
-              "P tuning: smallest kP at which a 1 cm step oscillates, along the stroke (ku_i at "
-              "x = " + ", ".join(f"{x:g}" for x in TUNE_POSITIONS) + " m)",
+        Claim("p_tuning", "tuning",
+              "P tuning: the friction-limited threshold, the smallest kP at which a 1 cm smooth "
+              "step oscillates (not a linear ultimate gain: the linearized loop has no stable "
+              "gain), along the stroke (ku_i at x = " + ", ".join(f"{x:g}" for x in TUNE_POSITIONS)
+              + " m)",
               "oscillates first near the cylinder ends",
               tuple(Quantity(f"ku_{i}", "1/m", "{:g}") for i in range(len(TUNE_POSITIONS))),
               _ku_cell, cell=", ".join(f"{{ku_{i}}} at {x:g} m" for i, x in enumerate(TUNE_POSITIONS))),
@@ -245,7 +261,8 @@ def claim_table() -> list:
     for fr, paper in (("none", "poor (Fig. 11)"), ("coulomb", "greatly improved (Fig. 12)"),
                       ("table", "improved at low speed (Fig. 13)")):
         rows.append(Claim(f"friction_{fr}", "friction",
-                          f"2 Hz sine, friction estimate {fr}: peak / rms position error", paper,
+                          f"2 Hz sine, friction estimate {fr}: peak / rms position error"
+                          + (f" ({TABLE_USED})" if fr == "table" else ""), paper,
                           (Quantity("peak", "mm", MM), Quantity("rms", "mm", MM)), _friction(fr)))
     for ctrl, paper in (("p", "large lag (Fig. 14)"), ("pd", "little better than P (Fig. 15)")):
         rows.append(Claim(f"sine_2hz_{ctrl}", "linear",
@@ -289,9 +306,11 @@ def claims(res) -> list:
     """
     out = []
     for c in CLAIMS:
+        v = verdict(res, c.key)
         out.append({"key": c.key, "section": c.section, "claim": c.claim, "paper": c.paper,
                     "nominal": c.render(res, "nominal"), "rig": c.render(res, "rig"),
-                    "values": {col: c.values(res, col) for col in ("nominal", "rig")}})
+                    "values": {col: c.values(res, col) for col in ("nominal", "rig")},
+                    "verdict": v.verdict, "tolerance": v.tolerance, "verdict_note": v.note})
     return out
 
 
@@ -322,6 +341,8 @@ def claims_json(res) -> list:
             row[col] = (None if vals is None else
                         {q.name: _jsonable(vals.get(q.name)) for q in c.quantities})
             row[f"{col}_text"] = c.render(res, col)
+        v = verdict(res, c.key)
+        row.update(verdict=v.verdict, tolerance=v.tolerance, verdict_note=v.note)
         out.append(row)
     return out
 
@@ -499,11 +520,11 @@ def _f_tuning(res):
 
 
 TUNING = Sentence(
-    "p_tuning", "steps", _f_tuning, choose=lambda f: f["first"], templates={
+    "p_tuning", "tuning", _f_tuning, choose=lambda f: f["first"], templates={
         "mid": "The paper's P tuning (raise kP until the response oscillates) {where}: a 1 cm "
-               "smooth step oscillates from kP = {list}; the loop goes unstable first at "
-               "mid-stroke, unlike the paper, which saw it first near the ends (where z of eq. 7 "
-               "is largest): here the hydraulic mode is lowest and least damped at mid-stroke.",
+               "smooth step oscillates from kP = {list}; this friction-limited threshold is "
+               "lowest at mid-stroke, unlike the paper, which saw the oscillation first near the "
+               "ends (where z of eq. 7 is largest).",
         "end": "The paper's P tuning (raise kP until the response oscillates) {where}: a 1 cm "
                "smooth step oscillates from kP = {list}; the loop goes unstable first near an "
                "end, as in the paper.",
@@ -518,13 +539,14 @@ def _f_seeds(res):
         return []
     sp, sn = pc["seeds"]["p"], pc["seeds"]["proposed"]
     frac = float(np.mean(np.asarray(sn) >= 0.5 * np.median(sp)))
-    return [{"n": len(sp), "sp0": min(sp), "sp1": max(sp), "sn0": _stxt(min(sn)),
+    return [{"n": len(sp), "m": len(sp) - 1, "sp0": min(sp), "sp1": max(sp), "sn0": _stxt(min(sn)),
              "sn1": _stxt(max(sn)), "snm": _stxt(float(np.median(sn))), "frac": 100 * frac}]
 
 
 SEEDS = Sentence(
     "seeds", "steps", _f_seeds, templates={
-        "default": "Over {n} sensor-noise realisations on the emulated rig the P controller "
+        "default": "Over {n} sensor-noise realisations on the emulated rig (the catalogue's own "
+                   "run and {m} seeded reruns) the P controller "
                    "settles in {sp0:.3f}-{sp1:.3f} s and the proposed controller from {sn0} to "
                    "{sn1} (median {snm}); {frac:.0f}% of the proposed runs take half the P time "
                    "or more. The proposed controller sticks at rest with an error of up to "
@@ -550,9 +572,9 @@ _STIFF = ("With the outer loop at {hz:g} Hz instead of the default {f0:.0f} Hz (
 STIFF = Sentence(
     "stiff", "steps", _f_stiff,
     choose=lambda f: "inside" if f["all_inside"] else "default", templates={
-        "default": _STIFF + "the same {n} realisations settle from {s0} to {s1} (median {sm}); "
+        "default": _STIFF + "the {n} seeded reruns settle from {s0} to {s1} (median {sm}); "
                             "the catalogue keeps the bench's default gains.",
-        "inside": _STIFF + "all {n} realisations are inside the band when the move ends; the "
+        "inside": _STIFF + "all {n} seeded reruns are inside the band when the move ends; the "
                            "catalogue keeps the bench's default gains."})
 
 

@@ -14,8 +14,9 @@ from .catalogue import COLUMN_TITLES, FORCE_FREQS, POSITION_FREQS, fmt_freq
 from .claims import PAPER, fmt_value
 from .claims import S as SETTLING_Q
 from .measures import WAVE_DETECT
+from .tuning import END_ZONE
 
-__all__ = ["DPI", "DPI_QUICK", "write_figures", "true_plant"]
+__all__ = ["DPI", "DPI_QUICK", "write_figures", "tuning_figure", "true_plant"]
 
 #: Resolution of the PNGs: 2x the 80 dpi of a screen figure (the reduced
 #: catalogue, --quick, writes them at 1x: a quick look, a quarter of the pixels).
@@ -246,6 +247,14 @@ def write_figures(res, out, say=None, dpi=None) -> list:
     add("fig24_26_path.png", fig, "Figs. 24-26: the path and the position error of the P and "
         "the proposed controller.", "path")
 
+    if res.tuning:
+        add("p_tuning_stroke.png", tuning_figure(res, plt),
+            "P tuning along the stroke (section VIII.B): the friction-limited threshold kP of the "
+            "1 cm tuning step on the nominal model (with the step's size and direction, the "
+            "Coulomb level and the emulated rig), omega_h and Kv of the plant linearized at rest, "
+            "and the step's ring against the velocity at which an oscillation outgrows Coulomb "
+            "friction; shaded: where the paper saw the oscillation first.", "tuning")
+
     # identification: friction curve
     idn = res.identification
     fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
@@ -269,6 +278,94 @@ def write_figures(res, out, say=None, dpi=None) -> list:
         "the emulated rig: constant-command runs, the identified table and the true curve.",
         "identification")
     return figs
+
+
+def _threshold_axis(ax, tu, scans, title):
+    """Thresholds (1/m, log) against position (mm); inf drawn as a triangle at the top."""
+    top = tu["gains"][-1] * 1.25
+    for lab, ku, style in scans:
+        xs = sorted(ku)
+        y = [ku[x] if np.isfinite(ku[x]) else np.nan for x in xs]
+        ax.plot([1e3 * x for x in xs], y, style.get("fmt", "o-"), label=lab,
+                **{k: v for k, v in style.items() if k != "fmt"})
+        none = [1e3 * x for x in xs if not np.isfinite(ku[x])]
+        if none:
+            ax.plot(none, [top] * len(none), "^", color=style.get("color", "k"), ms=7)
+    s_mm = 1e3 * tu["stroke"]
+    z = 1e3 * END_ZONE
+    ax.axvspan(0, z, color="C1", alpha=0.12, lw=0)
+    ax.axvspan(s_mm - z, s_mm, color="C1", alpha=0.12, lw=0,
+               label="paper: oscillates first near the ends")
+    ax.set_yscale("log")
+    ax.set_yticks(tu["gains"][::2])
+    ax.set_yticklabels([f"{g:g}" for g in tu["gains"][::2]])
+    ax.minorticks_off()
+    ax.set_ylim(tu["gains"][0] * 0.8, top * 1.15)
+    ax.set_xlim(0, s_mm)
+    ax.set_xlabel("piston position x, mm")
+    ax.set_ylabel("threshold kP, 1/m")
+    ax.set_title(title + " (triangle: none up to " + f"{tu['gains'][-1]:g} 1/m)", fontsize=10)
+    ax.grid(True, lw=0.3)
+    ax.legend(fontsize=9, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
+
+
+def tuning_figure(res, plt=None) -> object:
+    """The P-tuning figure (2 x 2): thresholds along the stroke with the step's variations
+    and the rig, with the Coulomb levels; omega_h and Kv; ring and friction velocities.
+
+    Parameters
+    ----------
+    res : PaperResult
+        The measured result (with its ``tuning`` study).
+    plt : module or None
+        matplotlib.pyplot (default: the report's).
+    """
+    plt = plt or _plt()
+    tu = res.tuning
+    fig, axes = plt.subplots(2, 2, figsize=(13, 10), constrained_layout=True)
+    scans = [("nominal, 1 cm towards mid-stroke", tu["baseline"], {"color": "k", "lw": 2})]
+    for (lab, v), c in zip(tu["steps"].items(), ("C0", "C2", "C4", "C5")):
+        scans.append((lab, v["ku"], {"color": c, "fmt": "o--", "lw": 1, "ms": 4}))
+    rig = ((res.p_context or {}).get("ku") or {}).get("rig")
+    if rig:
+        scans.append(("emulated rig (effects, sensors)", rig, {"color": "C3", "fmt": "s", "ms": 8}))
+    _threshold_axis(axes[0, 0], tu, scans, "threshold of the tuning step: size, direction, rig")
+    cscans = []
+    for (k, ku), c in zip(sorted(tu["coulomb"].items()), ("C9", "C0", "k", "C3")):
+        lab = {0.0: "Fc = 0 (at the lowest gain: an upper bound)", 1.0: "Fc (the rig's, 400 N)"}
+        cscans.append((lab.get(k, f"{k:g} Fc"), ku, {"color": c, "lw": 2 if k == 1.0 else 1}))
+    _threshold_axis(axes[0, 1], tu, cscans, "threshold of the 1 cm step: Coulomb level")
+    lin = tu["linear"]
+    xs = sorted(lin)
+    xmm = [1e3 * x for x in xs]
+    ax = axes[1, 0]
+    h1 = ax.plot(xmm, [lin[x]["f_h"] for x in xs], "o-", color="C0", label="f_h = omega_h / 2 pi")
+    ax.set_ylabel("hydraulic natural frequency f_h, Hz", color="C0")
+    ax2 = ax.twinx()
+    h2 = ax2.plot(xmm, [lin[x]["Kv"]["mean"] for x in xs], "s-", color="C3", label="Kv = z / k_h (mean)")
+    h3 = ax2.plot(xmm, [lin[x]["Kv"]["extend"] for x in xs], ":", color="C3", label="Kv, u > 0 branch")
+    h4 = ax2.plot(xmm, [lin[x]["Kv"]["retract"] for x in xs], "--", color="C3", label="Kv, u < 0 branch")
+    ax2.set_ylabel("velocity gain Kv, m/s per unit command", color="C3")
+    ax2.set_ylim(0.0, 0.6)
+    ax.set_xlabel("piston position x, mm")
+    ax.set_title("linearized at rest: omega_h rises towards the stops, Kv hardly moves", fontsize=10)
+    ax.legend(handles=h1 + h2 + h3 + h4, fontsize=9, loc="upper center")
+    ax.grid(True, lw=0.3)
+    ax.set_xlim(0, 1e3 * tu["stroke"])
+    ax = axes[1, 1]
+    ax.plot(xmm, [1e3 * tu["ring"][x] for x in xs], "o-", color="C2", label="the step's ring (fast velocity)")
+    ax.plot(xmm, [1e3 * lin[x]["v_friction"] for x in xs], "s--", color="C1",
+            label="2 Fc / (pi m sigma): outgrows Coulomb friction")
+    ax.set_ylabel("velocity amplitude, mm/s")
+    ax.set_xlabel("piston position x, mm")
+    ax.set_title(f"at kP = {tu['kP']:g} 1/m: linear growth sigma "
+                 f"{min(lin[x]['growth']['nominal'] for x in xs):.1f}-"
+                 f"{max(lin[x]['growth']['nominal'] for x in xs):.1f} 1/s", fontsize=10)
+    ax.set_ylim(bottom=0.0)
+    ax.set_xlim(0, 1e3 * tu["stroke"])
+    ax.legend(fontsize=9, loc="center")
+    ax.grid(True, lw=0.3)
+    return fig
 
 
 def true_plant(res) -> object:

@@ -12,6 +12,7 @@ from .catalogue import COLUMN_TITLES, FRICTION_LEVELS
 from .claims import SECTIONS
 from .figures import true_plant
 from .results import METRIC_COLUMNS, run_row
+from .tuning_report import tuning_html
 
 __all__ = ["write_index"]
 
@@ -36,9 +37,35 @@ def _table(headers, rows, num_from=None):
     return f"<table><tr>{h}</tr>{''.join(body)}</table>"
 
 
+#: Background of each verdict's cell.
+_VERDICT_COLOURS = {"reproduced": "#dff0d8", "partly": "#fcf8e3", "not reproduced": "#f2dede",
+                    "no paper value": "#f5f5f5"}
+
+
+def _verdict_cell(r):
+    return (f"<td style='background:{_VERDICT_COLOURS.get(r['verdict'], '#fff')}'>"
+            f"<b>{html.escape(r['verdict'])}</b><br><small>tolerance: {html.escape(r['tolerance'])}"
+            f"<br>{html.escape(r['verdict_note'])}</small></td>")
+
+
+def _verdict_counts(rows):
+    n = {}
+    for r in rows:
+        n[r["verdict"]] = n.get(r["verdict"], 0) + 1
+    told = ", ".join(f"{k} {v}" for v, k in n.items())
+    return (f"<p>Verdicts of the {len(rows)} rows: {html.escape(told)} ('no paper value': the "
+            f"bench's own context rows). Each verdict names the tolerance that decided it, on the "
+            f"emulated rig (the paper's experiments); rows that differ from the paper say why.</p>")
+
+
 def _claim_rows(rows):
-    return _table(["claim", "paper", COLUMN_TITLES["nominal"], COLUMN_TITLES["rig"]],
-                  [(r["claim"], r["paper"], r["nominal"], r["rig"]) for r in rows])
+    heads = ["claim", "paper", COLUMN_TITLES["nominal"], COLUMN_TITLES["rig"],
+             "verdict (decided on the emulated rig)"]
+    h = "".join(f"<th>{html.escape(x)}</th>" for x in heads)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in
+                                    (r["claim"], r["paper"], r["nominal"], r["rig"]))
+                   + _verdict_cell(r) + "</tr>" for r in rows)
+    return f"<table><tr>{h}</tr>{body}</table>"
 
 
 def _num(v, unit, name=""):
@@ -134,6 +161,7 @@ def write_index(res, out) -> object:
         "table.</li><li>Figs. 3-4: nominal rig with the Fig. 6 friction (stiction effect), ideal "
         "sensors.</li></ul>",
         "<h2>Headline claims</h2>",
+        _verdict_counts(res.claims),
         _claim_rows(res.claims),
         _gains(res),
     ]
@@ -145,6 +173,8 @@ def write_index(res, out) -> object:
             parts.append("<ul>" + "".join(f"<li>{html.escape(s)}</li>" for s in sent[sec]) + "</ul>")
         if sec == "identification":
             parts.append(_identification(res))
+        if sec == "tuning":
+            parts.append(tuning_html(res))
         for name, cap in figs.get(sec, []):
             parts.append(f"<figure><img src='{html.escape(name)}' alt='{html.escape(cap)}'>"
                          f"<figcaption>{html.escape(cap)}</figcaption></figure>")

@@ -12,9 +12,12 @@ import json
 import math
 from pathlib import Path
 
+from hydroservo.controller import DEFAULT_TABLE_F, DEFAULT_TABLE_V
+
 from bench.traces import atomic_write
 
-from .claims import claims_json
+from .claims import FRICTION_TABLES, claims_json
+from .tuning_report import p_tuning_fields, study_json
 
 __all__ = ["METRIC_COLUMNS", "run_row", "metrics_rows", "write_metrics_csv", "results_dict",
            "write_results_json"]
@@ -113,6 +116,20 @@ def write_metrics_csv(res, path) -> object:
     return path
 
 
+def _claims_with_study(res):
+    rows = claims_json(res)
+    for row in rows:
+        if row["key"] == "p_tuning":
+            row.update(p_tuning_fields(res))
+    return rows
+
+
+def _table_of(res, col):
+    """The friction table a column's table runs used: {"v", "g"} (m/s, N)."""
+    t = (res.tables or {}).get(col)
+    return {"v": list(t["table_v"]), "g": list(t["table_f"])} if t else {}
+
+
 def results_dict(res) -> dict:
     """The content of results.json.
 
@@ -139,7 +156,17 @@ def results_dict(res) -> dict:
         "effects": res.effects,
         "columns": {"nominal": "nominal model (simulation, sec. IV)",
                     "rig": "emulated rig (experiments, sec. VII-VIII)"},
-        "claims": claims_json(res),
+        "claims": _claims_with_study(res),
+        "p_tuning_study": study_json(res),
+        "friction_tables": {
+            "nominal": {"used_by": "nominal column, table runs", "what": FRICTION_TABLES["nominal"],
+                        **_table_of(res, "nominal")},
+            "rig": {"used_by": "emulated rig column, table runs", "what": FRICTION_TABLES["rig"],
+                    "v": [float(v) for v in idn.table.v], "g": [float(g) for g in idn.table.g]},
+            "bench run": {"used_by": "python -m bench run (scenarios with friction = table)",
+                          "what": FRICTION_TABLES["bench run"], "v": list(DEFAULT_TABLE_V),
+                          "g": list(DEFAULT_TABLE_F)},
+            "units": {"v": "m/s", "g": "N"}},
         "differences": [{"section": sec, "text": txt} for sec, txt in res.differences],
         "identification": {
             "identified": idn.identified, "true": idn.true,

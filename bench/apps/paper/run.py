@@ -37,6 +37,7 @@ from hydroservo.rig import nominal_rig
 
 from bench.emulator import EFFECTS, RigEmulator, Sensors
 from bench.experiment.scenarios import LINEAR_DEFAULTS, load_scenarios
+from bench.progress import note
 
 from . import claims as _claims
 from .catalogue import (
@@ -79,8 +80,9 @@ from .measures import (
     waves,
 )
 from .studies import FMU_CHECK_NAMES, TUNE_GAINS, TUNE_POSITIONS, attribution, check_fmus, p_context, paper_gain, tune_p
+from .tuning import STROKE_POSITIONS, p_tuning
 
-__all__ = ["DEFAULT_OUT", "run_paper", "summary_lines",
+__all__ = ["DEFAULT_OUT", "run_paper", "progress_note", "summary_lines",
            # re-exported from the package's modules (the names of the former single module)
            "COLUMN_TITLES", "FORCE_FREQS", "FRICTION_LEVELS", "POSITION_FREQS", "RIG_EFFECTS",
            "SIM_TABLE_V", "TABLE_SLOPE_LIMIT", "Identification", "Item", "PaperResult", "Run",
@@ -97,8 +99,22 @@ DEFAULT_OUT = Path("out") / "paper"
 _fmt_freq = fmt_freq  # the former module's name
 
 
+def progress_note(*args, **_) -> None:
+    """The default progress of :func:`run_paper`: a line on stderr (none with ``-q``),
+    :func:`bench.progress.note`.
+
+    Parameters
+    ----------
+    *args
+        The line's parts, as for print.
+    **_
+        print's keywords (ignored).
+    """
+    note(" ".join(map(str, args)))
+
+
 def run_paper(out=DEFAULT_OUT, quick=False, seed=1, effects=None, figures=True,
-              fmu_check="auto", progress=print, rig=None) -> PaperResult:
+              fmu_check="auto", progress=progress_note, rig=None, full=False) -> PaperResult:
     """Run the catalogue in both columns (and Figs. 3-4), measure, write the report.
 
     Parameters
@@ -117,9 +133,12 @@ def run_paper(out=DEFAULT_OUT, quick=False, seed=1, effects=None, figures=True,
         Run one scenario through the FMUs too ("auto": only when they are
         built and up to date).
     progress : callable or None
-        A print-like function for progress lines.
+        A print-like function for progress lines (default: on stderr).
     rig : hydroservo.rig.Rig or None
         The rig (default: the nominal rig).
+    full : bool
+        The P-tuning study in full: each effect alone at every position along
+        the stroke (default: at the ends and mid-stroke; :mod:`.tuning`).
 
     Returns
     -------
@@ -166,13 +185,18 @@ def run_paper(out=DEFAULT_OUT, quick=False, seed=1, effects=None, figures=True,
         summary = _summary(m, it.controller == "force")
         say(f"[{i:2d}/{n}] {col:<7} {it.key:<22} {it.figures:<12} {summary}  ({dt:.2f} s)",
             flush=True)
-    res = PaperResult(runs, idn, effects, quick=quick, rate=float(rig["rate"]))
+    res = PaperResult(runs, idn, effects, quick=quick, rate=float(rig["rate"]),
+                      tables={"nominal": nominal_table, "rig": settings["rig"]["table"]})
     res.linear_gains = {"p": LINEAR_DEFAULTS["p"]["kP"], "pd": LINEAR_DEFAULTS["pd"]["kV"]}
     if effects:
         say("paper: each effect alone on force_30hz, sine_11.5hz, path (attribution) ...", flush=True)
         res.attribution = attribution(rig, effects, scs, settings["rig"], quick, seed)
+    say(f"paper: P tuning along the stroke (nominal model, {len(STROKE_POSITIONS)} positions; "
+        f"step, direction, Coulomb level, sensors) and its linear analysis ...", flush=True)
+    res.tuning = p_tuning(rig, quick, full, say)
     say("paper: P tuning scan (both columns) and settling over sensor seeds ...", flush=True)
-    res.p_context = p_context(res, emus, scs, quick)
+    res.p_context = p_context(res, emus, scs, quick,
+                              known={"nominal": {x: res.tuning["baseline"][x] for x in TUNE_POSITIONS}})
     if fmu_check == "auto":
         from bench.fmi.freshness import stale_fmus
         fmu_check = not stale_fmus(names=FMU_CHECK_NAMES)
@@ -245,14 +269,15 @@ def _summary(m, force=False):
 
 
 def summary_lines(res) -> list:
-    """The command's stdout summary: the headline claims (paper | nominal | rig).
+    """The command's stdout summary: the headline claims (paper | nominal | rig | verdict).
 
     Parameters
     ----------
     res : PaperResult
         The measured result.
     """
-    lines = ["headline claims (paper | nominal model | emulated rig):"]
+    lines = ["headline claims (paper | nominal model | emulated rig | verdict):"]
     for r in res.claims:
-        lines.append(f"  {r['claim']}\n      {r['paper']} | {r['nominal']} | {r['rig']}")
+        lines.append(f"  {r['claim']}\n      {r['paper']} | {r['nominal']} | {r['rig']} | "
+                     f"{r['verdict']}")
     return lines

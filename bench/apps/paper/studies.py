@@ -257,7 +257,7 @@ def step_settling(emu, scs, rate, controller="p", friction=None, model=None) -> 
     return worst
 
 
-def p_context(res, emus, scs, quick=False) -> dict:
+def p_context(res, emus, scs, quick=False, known=None) -> dict:
     """Context of the settling claims: per column the P tuning scan, the gain
     the paper's procedure keeps and the P settling at it; on the rig the
     settling times over sensor-noise seeds (same identified controller),
@@ -273,11 +273,14 @@ def p_context(res, emus, scs, quick=False) -> dict:
         The scenarios by name.
     quick : bool
         Fewer noise seeds.
+    known : dict or None
+        {column: {position: threshold}} already scanned at :data:`TUNE_POSITIONS`
+        (a column not in it is scanned here).
     """
     seeds = QUICK_SEEDS if quick else SEEDS
     out = {"ku": {}, "paper_kP": {}, "paper_settling": {}, "seeds": {}}
     for col in ("nominal", "rig"):
-        ku = tune_p(emus[col])
+        ku = (known or {}).get(col) or tune_p(emus[col])
         out["ku"][col] = ku
         # the largest scanned gain below the first oscillation that also settles the
         # catalogue's 2 cm and 1.5 cm steps (a gain that keeps a 1 cm step calm can still
