@@ -30,7 +30,7 @@ lambda = 1 that the position never sees, and :func:`loop_poles` leaves it
 (and any other mode the position does not see) out of the growth rate.
 """
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from hydroservo.parameters import A1, A2, LINE_F, LINE_SEGMENTS, LUGRE_SIGMA0, MASS, P_FLOOR, SPOOL_FN, STROKE
@@ -83,6 +83,24 @@ class RestLinearization:
     z: dict
     damping: float
     scales: np.ndarray
+    _held: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def held(self, Ts, branch="mean") -> tuple:
+        """(Phi, Gamma) of the plant held over Ts (zero-order hold), in scaled states
+        (computed once per Ts and branch).
+
+        Parameters
+        ----------
+        Ts : float
+            Sampling period, s.
+        branch : str
+            Valve branch of B.
+        """
+        key = (float(Ts), branch)
+        if key not in self._held:
+            s = self.scales
+            self._held[key] = _zoh(self.A * s[None, :] / s[:, None], self.B[branch] / s, Ts)
+        return self._held[key]
 
     @property
     def omega_h(self) -> float:
@@ -263,10 +281,8 @@ def loop_poles(lin, kP, Ts, delay=0, branch="mean") -> LoopPoles:
         raise ValueError(f"delay = {delay} samples must be >= 0")
     if branch not in lin.B:
         raise ValueError(f"branch '{branch}' is not one of {', '.join(lin.B)}")
-    s = lin.scales
-    A = lin.A * s[None, :] / s[:, None]           # scaled states: y = s * ys
-    B = lin.B[branch] / s
-    Phi, Gam = _zoh(A, B, Ts)
+    s = lin.scales                                 # scaled states: y = s * ys
+    Phi, Gam = lin.held(Ts, branch)
     n = len(s)
     N = n + delay
     M = np.zeros((N, N))

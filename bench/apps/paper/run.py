@@ -1,4 +1,4 @@
-"""The paper's experiments reproduced: ``python -m bench paper`` (issues 4, 13, 14, 15).
+"""The paper's experiments reproduced: ``python -m bench paper``.
 
 Runs the experiment catalogue of Sohl & Bobrow (1999) in two columns (the
 nominal model and the emulated rig, :mod:`.catalogue`), measures each run
@@ -17,12 +17,21 @@ kF 150 1/s, outer loop 8 Hz with zeta 1; P kP = 25 1/m, matched to the
 paper's 0.4 s settling; PD kV = 0.6 s/m); the gain the paper's own tuning
 procedure keeps is measured and reported beside it.
 
+The P tuning along the stroke (:mod:`.tuning`, :mod:`.tuning_report`): the
+paper's procedure at 15 positions on the nominal model, with the step's
+size and direction, the Coulomb level, the sensors and each effect alone,
+and the plant linearized at rest (:mod:`bench.linearization`); every claim
+gets a verdict with its tolerance (:mod:`.verdicts`).
+
 Reduced catalogue (``quick``, for the tests and a first look): the sine
 runs above 2 Hz last 1.5 s and the force runs 0.5 s (1.1 s at 2 Hz: two
 periods for the fit), the settling spread uses 3 sensor-noise seeds instead
-of 10, the figures are written at 1x resolution; the 2 Hz sines, the steps, the
-path and the identification stay in full (a shorter sweep biases beta by
-~10 %, and the 2 Hz errors need several periods).
+of 10, the P-tuning variations run at the ends and mid-stroke only and the
+effects alone not at all, the figures are written at 1x resolution; the 2 Hz
+sines, the steps, the path, the identification and the P-tuning baseline
+along the stroke stay in full (a shorter sweep biases beta by ~10 %, and the
+2 Hz errors need several periods).  ``full`` adds each effect alone at every
+position of the P tuning (the default: at the ends and mid-stroke).
 """
 import contextlib
 import math

@@ -15,7 +15,7 @@ from .measures import oscillates, run_metrics, settling
 
 __all__ = ["FMU_CHECK_NAMES", "TUNE_GAINS", "TUNE_POSITIONS", "STIFF_OUTER_HZ", "SEEDS",
            "QUICK_SEEDS", "run_item", "check_fmus", "run_batch", "tune_scenario", "step_distance",
-           "tune_grid", "tune_p", "paper_gain", "step_settling",
+           "tune_p", "paper_gain", "step_settling",
            "p_context", "attribution"]
 
 #: The FMUs the agreement check runs.
@@ -160,9 +160,16 @@ def step_distance(x0, stroke, step, direction=0) -> float:
     return step if direction > 0 else -step
 
 
-def tune_grid(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01, direction=0) -> dict:
-    """Whether the tuning step oscillates at every (position, gain): {x0: [bool per gain]}
-    (one batch of runs; an oscillation is :func:`.measures.oscillates` after 0.9 s).
+def tune_p(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01, direction=0) -> dict:
+    """The paper's tuning of the P gain (section VIII.B): raise kP until the
+    response to a small smooth step oscillates; per position along the stroke
+    the smallest oscillating gain (inf if none of ``gains`` does).
+
+    With Coulomb friction this is a friction-limited threshold for that step
+    (the linearized loop has no stable gain, :mod:`bench.linearization`), not
+    a linear ultimate gain.  Each gain runs as one batch over the positions
+    that have not oscillated yet (:func:`run_batch`); an oscillation is
+    :func:`.measures.oscillates` after 0.9 s.
 
     Parameters
     ----------
@@ -178,40 +185,19 @@ def tune_grid(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01, direct
         0 towards mid-stroke, +1 extending, -1 retracting (:func:`step_distance`).
     """
     s = emu.rig["stroke"]
-    cases = [(float(x0), float(kP)) for x0 in positions for kP in gains]
-    recs = run_batch(emu, [tune_scenario(x0, step_distance(x0, s, step, direction), kP)
-                           for x0, kP in cases])
-    out = {float(x0): [] for x0 in positions}
-    for (x0, _), rec in zip(cases, recs):
-        out[x0].append(oscillates(rec, 0.9))
-    return out
-
-
-def tune_p(emu, gains=TUNE_GAINS, positions=TUNE_POSITIONS, step=0.01, direction=0) -> dict:
-    """The paper's tuning of the P gain (section VIII.B): raise kP until the
-    response to a small smooth step oscillates; per position along the stroke
-    the smallest oscillating gain (inf if none of ``gains`` does).
-
-    With Coulomb friction this is a friction-limited threshold for that step
-    (the linearized loop has no stable gain, :mod:`bench.linearization`), not
-    a linear ultimate gain.
-
-    Parameters
-    ----------
-    emu : RigEmulator
-        The rig.
-    gains : sequence of float
-        Scanned gains, 1/m, rising.
-    positions : sequence of float
-        Step start positions, m.
-    step : float
-        Step size, m.
-    direction : int
-        0 towards mid-stroke, +1 extending, -1 retracting (:func:`step_distance`).
-    """
-    grid = tune_grid(emu, gains, positions, step, direction)
-    return {x0: next((float(g) for g, o in zip(gains, osc) if o), math.inf)
-            for x0, osc in grid.items()}
+    ku = {float(x): math.inf for x in positions}
+    left = list(ku)
+    for kP in gains:
+        if not left:
+            break
+        recs = run_batch(emu, [tune_scenario(x, step_distance(x, s, step, direction), kP)
+                               for x in left])
+        osc = [oscillates(rec, 0.9) for rec in recs]
+        for x, o in zip(left, osc):
+            if o:
+                ku[x] = float(kP)
+        left = [x for x, o in zip(left, osc) if not o]
+    return ku
 
 
 def paper_gain(ku, gains=TUNE_GAINS) -> float | None:
