@@ -11,7 +11,8 @@ at mid-stroke.  This module measures why:
   :data:`STROKE_POSITIONS` (15 positions) on the nominal model, and how it
   moves with the step's size and direction (:data:`STEP_VARIANTS`), with the
   Coulomb level (:data:`COULOMB_FACTORS`), with the sensors and with each
-  effect of the emulator (:data:`bench.emulator.EFFECTS`) switched on alone;
+  effect of the emulator (:data:`bench.emulator.EFFECTS`) switched on alone
+  at its default size (and :data:`EFFECT_VARIANTS`);
   and how hard the tuning step rings the hydraulic mode (:func:`ring_velocity`);
 - the linear analysis (:func:`linear_analysis`, :mod:`bench.linearization`):
   omega_h, Kq, Kc, Kv and the sampled loop's growth rate at each position,
@@ -39,8 +40,8 @@ from bench.linearization import linearize, ultimate_gain
 from .studies import TUNE_GAINS, TUNE_POSITIONS, paper_gain, run_batch, step_distance, tune_p, tune_scenario
 
 __all__ = ["STROKE_POSITIONS", "STEP", "STEP_VARIANTS", "COULOMB_FACTORS", "VISCOUS_B", "SPOOL_FN",
-           "END_ZONE", "p_tuning", "tuning_study", "ring_velocity", "linear_analysis", "first_position",
-           "ordering", "study_kP"]
+           "EFFECT_VARIANTS", "END_ZONE", "p_tuning", "tuning_study", "ring_velocity",
+           "linear_analysis", "ordering", "study_kP"]
 
 #: Positions of the threshold scan along the stroke, m (0.05 ... 1.17 m every 0.08 m).
 STROKE_POSITIONS = tuple(round(0.05 + 0.08 * i, 2) for i in range(15))
@@ -55,6 +56,11 @@ COULOMB_FACTORS = (0.0, 0.5, 2.0)
 #: the defaults of the emulator's viscous_friction effect and its valve_dynamics at 100 and 50 Hz.
 VISCOUS_B = EFFECTS["viscous_friction"].defaults()["b"]
 SPOOL_FN = (EFFECTS["valve_dynamics"].defaults()["fn"], 50.0)
+#: Sizes scanned beside each effect's default: a 50 Hz spool and a one-sample delay.
+EFFECT_VARIANTS = (
+    ("valve_dynamics, fn 50 Hz", "valve_dynamics", {"fn": 50.0}),
+    ("sensor_delay, 1 sample", "sensor_delay", {"samples": 1.0}),
+)
 #: A position closer than this to a stop counts as "near the end" (m): the paper's claim.
 END_ZONE = 0.2
 
@@ -111,11 +117,13 @@ def tuning_study(rig, quick=False, full=False, say=None) -> dict:
     out["sensors"] = tune_p(_emulator(rig, sensors=Sensors.for_rig(rig)), positions=var_pos, step=STEP)
     out["effects"] = {}
     if not quick:
-        say(f"paper: P tuning with each effect alone ({len(EFFECTS)} effects at "
+        say(f"paper: P tuning with each effect alone ({len(EFFECTS)} effects and "
+            f"{len(EFFECT_VARIANTS)} more sizes at "
             f"{len(eff_pos)} positions) ...", flush=True)
-        for name, eff in EFFECTS.items():
-            out["effects"][name] = tune_p(_emulator(rig, {name: eff.defaults()}),
-                                          positions=eff_pos, step=STEP)
+        runs = [(name, name, {}) for name in EFFECTS] + list(EFFECT_VARIANTS)
+        for label, name, size in runs:
+            out["effects"][label] = tune_p(_emulator(rig, {name: {**EFFECTS[name].defaults(), **size}}),
+                                           positions=eff_pos, step=STEP)
     return out
 
 
@@ -237,22 +245,6 @@ def linear_analysis(rig, kP, positions=STROKE_POSITIONS) -> dict:
             "v_friction": 2.0 * fc / (math.pi * lin.mass * sigma) if sigma > 0 else math.inf,
         }
     return out
-
-
-def first_position(ku) -> float | None:
-    """The position with the smallest threshold, m (None: a tie for the smallest, or none finite).
-
-    Parameters
-    ----------
-    ku : dict
-        {position: threshold kP}.
-    """
-    finite = {x: k for x, k in ku.items() if math.isfinite(k)}
-    if not finite:
-        return None
-    kmin = min(finite.values())
-    at = [x for x, k in finite.items() if k == kmin]
-    return at[0] if len(at) == 1 else None
 
 
 def ordering(ku, stroke) -> str:

@@ -82,9 +82,9 @@ def explanation(res) -> str:
     eff = tu.get("effects") or {}
     if eff:
         ends = [n for n, ku in eff.items() if ordering(ku, tu["stroke"]) == "ends"]
-        eff_txt = (f" Of the emulator's {len(eff)} effects, each switched on alone at its default size "
-                   f"(ideal sensors), " + (f"only {', '.join(ends)} put(s) an end first."
-                                           if ends else "none puts an end first.")
+        eff_txt = (f" Of the emulator's effects, each switched on alone ({len(eff)} scans: every "
+                   f"effect at its default size, a 50 Hz spool and a one-sample delay; ideal sensors), "
+                   + (f"only {', '.join(ends)} put(s) an end first." if ends else "none puts an end first.")
                    + f" With the sensors' noise and 16-bit steps alone: {_three(tu['sensors'])} 1/m.")
     else:
         eff_txt = " (The effects alone are not scanned in the reduced run, --quick.)"
