@@ -11,7 +11,7 @@ from hydroservo.rig import nominal_rig
 from bench.metrics import COL
 
 from .catalogue import COLUMN_TITLES, FORCE_FREQS, POSITION_FREQS, fmt_freq
-from .claims import PAPER, fmt_value
+from .claims import FRICTION_TABLES, PAPER, fmt_value
 from .claims import S as SETTLING_Q
 from .measures import WAVE_DETECT
 from .tuning import END_ZONE
@@ -170,7 +170,9 @@ def write_figures(res, out, say=None, dpi=None) -> list:
     axes[1, 0].legend(fontsize=10)
     add("fig11_13_friction_estimates.png", fig,
         "Figs. 11-13: proposed controller at 2 Hz on the emulated rig with no friction estimate, "
-        "Coulomb only and the identified piecewise table; errors on both columns.", "friction")
+        "Coulomb only and the identified piecewise table; errors on both columns (the nominal "
+        "column's table is " + FRICTION_TABLES["nominal"] + "; 'bench run' uses "
+        + FRICTION_TABLES["bench run"] + ").", "friction")
 
     # Figs. 14-15
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.5), constrained_layout=True)

@@ -126,6 +126,11 @@ def _key(x):
     return f"{float(x):g}"
 
 
+def _scan(ku):
+    """A scan for the JSON: {position in m (str): kP in 1/m, None for none of the gains}."""
+    return {_key(x): (k if math.isfinite(k) else None) for x, k in sorted(ku.items())}
+
+
 def ku_simulated(res) -> dict:
     """{position in m (str): threshold kP in 1/m, None for none of the scanned gains}
     of the nominal model's baseline scan.
@@ -135,8 +140,7 @@ def ku_simulated(res) -> dict:
     res : PaperResult
         The measured result.
     """
-    base = (res.tuning or {}).get("baseline") or {}
-    return {_key(x): (k if math.isfinite(k) else None) for x, k in sorted(base.items())}
+    return _scan((res.tuning or {}).get("baseline") or {})
 
 
 def linear_json(res) -> dict:
@@ -209,10 +213,7 @@ def study_json(res) -> dict:
     tu = res.tuning
     if not tu:
         return {}
-
-    def scan(ku):
-        return {_key(x): (k if math.isfinite(k) else None) for x, k in sorted(ku.items())}
-
+    scan = _scan
     return {
         "units": {"position": "m", "kP": "1/m", "step": "m"},
         "note": ("smallest oscillating kP of the scanned gains for a smooth step in 0.15 s "
