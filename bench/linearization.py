@@ -215,7 +215,7 @@ def linearize(P, x, p1=None, p2=None) -> RestLinearization:
         hi, lo = [p1, p2], [p1, p2]
         hi[i] += 1.0
         lo[i] -= 1.0
-        Kc.append(-(flows(0.0, hi[0], hi[1], Pq)[i] - flows(0.0, lo[0], lo[1], Pq)[i]) / 2.0)
+        Kc.append(0.0 - (flows(0.0, hi[0], hi[1], Pq)[i] - flows(0.0, lo[0], lo[1], Pq)[i]) / 2.0)
     damping = -Aq[V, V] * Pq[MASS]
     return RestLinearization(float(x), p1, p2, float(Pq[MASS]), A, B, float(k_h), Kq, tuple(Kc),
                              z, float(damping), _scales(Pf, len(y0)))
