@@ -53,8 +53,8 @@ def main(argv=None) -> int:
     from .build import build_here
     try:
         results = build_here(models, args.out, args.quiet, args.script) if models or args.script else {}
-    except (OSError, ValueError) as exc:
-        print(f"build_fmus: {exc}", file=sys.stderr)
+    except (OSError, ValueError, RuntimeError) as exc:
+        print(f"build_fmus: error: {exc}", file=sys.stderr)
         return 2
     if models:
         _warm_cache(args.quiet)

@@ -8,49 +8,31 @@ Per FMU:
    the FMI-neutral ``hydroservo_fmu`` and a clean copy of the ``hydroservo``
    core, all of which go into ``resources/`` (the FMU is self-contained);
 2. the model description is rewritten (:mod:`fmubuild.modeldesc`);
-3. the status shim is installed in front of pythonfmu's library for linux64
-   (and win64 when mingw-w64 is installed), :mod:`fmubuild.shim`;
+3. pythonfmu's Linux library is replaced by the one compiled from its sources
+   for the glibc 2.17 floor (:mod:`fmubuild.exportlib`), and the status shim
+   is installed in front of it (and of pythonfmu's win64 DLL when mingw-w64
+   is installed), :mod:`fmubuild.shim`; every Linux library is checked
+   against the floor;
 4. ``documentation/index.html`` and ``resources/BUILD_DIGEST.txt`` are added;
 5. ``fmpy.validation.validate_fmu``: any problem is reported.
 """
 import io
 import os
 import shutil
-import subprocess
 import tempfile
 import time
 import zipfile
 from pathlib import Path
 
-from . import docs, modeldesc, shim
+from . import docs, exportlib, modeldesc, shim
 from .digest import source_digest
 from .paths import COMMON, FMI2, FMI3, PACKAGE, ROOT, generation, script_of
 
-__all__ = ["build_here", "glibc_floor", "user_script_digest"]
+__all__ = ["build_here", "user_script_digest"]
 
 FMI2_PLATFORMS = {"linux64": ("pythonfmu-export.so", False), "win64": ("pythonfmu-export.dll", True)}
 FMI3_PLATFORMS = {"x86_64-linux": ("pythonfmu3-export.so", False),
                   "x86_64-windows": ("pythonfmu3-export.dll", True)}
-
-
-def glibc_floor(data: bytes) -> str:
-    """The newest GLIBC_/GLIBCXX_ symbol versions a Linux library needs (objdump -T)."""
-    objdump = shutil.which("objdump")
-    if objdump is None:
-        return "unknown (objdump not installed)"
-    with tempfile.NamedTemporaryFile(suffix=".so") as f:
-        f.write(data)
-        f.flush()
-        out = subprocess.run([objdump, "-T", f.name], stdout=subprocess.PIPE, text=True).stdout
-    best = {}
-    for tok in out.split():
-        tok = tok.strip("()")
-        for lib in ("GLIBCXX_", "GLIBC_"):
-            if tok.startswith(lib) and tok[len(lib):][:1].isdigit():
-                ver = tuple(int(x) for x in tok[len(lib):].split(".") if x.isdigit())
-                if ver > best.get(lib, ()):
-                    best[lib] = ver
-    return ", ".join(f"{k.rstrip('_')} {'.'.join(map(str, v))}" for k, v in sorted(best.items()))
 
 
 def _stage(model, tmp, user_script=None):
@@ -91,8 +73,9 @@ def user_script_digest(script) -> str:
     return h.hexdigest()
 
 
-def _postprocess(fmu, model, gen, shims, floors_out, digest=None, strict=True):
-    """Rewrite the model description, install the shims, add the documentation."""
+def _postprocess(fmu, model, gen, shims, linux_lib, digest=None, strict=True):
+    """Rewrite the model description, install pythonfmu's library compiled here
+    and the shims, check the Linux libraries, add the documentation."""
     platforms = FMI3_PLATFORMS if gen == 3 else FMI2_PLATFORMS
     buf = io.BytesIO()
     notes = []
@@ -110,39 +93,36 @@ def _postprocess(fmu, model, gen, shims, floors_out, digest=None, strict=True):
             else:
                 for plat, (real, win) in platforms.items():
                     if name == f"binaries/{plat}/{model}{'.dll' if win else '.so'}" and plat in shims:
-                        zout.writestr(f"binaries/{plat}/{real}", data)
-                        if not win:
-                            floors_out.append(glibc_floor(data))
+                        zout.writestr(f"binaries/{plat}/{real}", data if win else linux_lib)
                         data = shims[plat].read_bytes()
+            if name.endswith(".so"):
+                _check_floor(model, name, data)
             zout.writestr(name, data)
-        floor = floors_out[-1] if floors_out else "unknown"
+        floor = exportlib.requirements(linux_lib)
         zout.writestr("documentation/index.html",
-                      docs.index_html(model, md, gen == 3, f"{floor} (pythonfmu's binary, unchanged)",
-                                     user=not strict))
+                      docs.index_html(model, md, gen == 3, f"{floor} (compiled by fmubuild from pythonfmu"
+                                      f"{'3' if gen == 3 else ''}'s sources; libstdc++ linked in)",
+                                      user=not strict))
         zout.writestr("resources/BUILD_DIGEST.txt", digest or source_digest(model))
     fmu.write_bytes(buf.getvalue())
     return notes
 
 
-def _real_linux_lib(gen):
-    """pythonfmu's (pythonfmu3's) Linux library as shipped, for the exit fix's offset."""
-    if gen == 3:
-        import pythonfmu3
-        base = Path(pythonfmu3.__file__).parent
-    else:
-        import pythonfmu
-        base = Path(pythonfmu.__file__).parent
-    libs = sorted(base.glob("resources/binaries/*linux*/*.so"))
-    return libs[0].read_bytes() if libs else b""
+def _check_floor(model, name, data):
+    """RuntimeError when a Linux library of the FMU is above the platform floor."""
+    problems = exportlib.floor_problems(data)
+    if problems:
+        raise RuntimeError(f"{model}.fmu: {name} does not load on glibc "
+                           f"{'.'.join(map(str, exportlib.GLIBC_FLOOR))}: {'; '.join(problems)}")
 
 
-def _compile_shims(gen, tmp, quiet):
+def _compile_shims(gen, tmp, quiet, linux_lib):
     out = {}
     include = None
     if gen == 3:
         import pythonfmu3
         include = Path(pythonfmu3.__file__).parent / "pythonfmu-export" / "src" / "fmi"
-    pystate = shim.pystate_offset(_real_linux_lib(gen))
+    pystate = shim.pystate_offset(linux_lib)
     if pystate is None and not quiet:
         print(f"note: no pyState symbol in pythonfmu{'3' if gen == 3 else ''}'s library: the "
               f"exit-time fix of the FMI {gen} shim is off")
@@ -194,12 +174,14 @@ def build_here(models, out, quiet=False, scripts=()):
     out.mkdir(parents=True, exist_ok=True)
     results = {}
     with tempfile.TemporaryDirectory(prefix="fmubuild_") as tmp:
+        gens = {model: 2 if model in scripts else generation(model) for model in models}
+        libs = {g: path.read_bytes() for g, path in exportlib.libraries(set(gens.values()), quiet).items()}
         shims = {}
         for model in models:
             t0 = time.perf_counter()
-            gen = 2 if model in scripts else generation(model)
+            gen = gens[model]
             if gen not in shims:
-                shims[gen] = _compile_shims(gen, tmp, quiet)
+                shims[gen] = _compile_shims(gen, tmp, quiet, libs[gen])
             if gen == 3:
                 from pythonfmu3 import FmuBuilder
                 options = modeldesc.FMI3_OPTIONS[model]
@@ -208,9 +190,8 @@ def build_here(models, out, quiet=False, scripts=()):
                 options = modeldesc.FMI2_OPTIONS
             stage, script, files = _stage(model, tmp, scripts.get(model))
             built = Path(FmuBuilder.build_FMU(script, dest=stage, project_files=files, **options))
-            floors = []
             digest = user_script_digest(scripts[model]) if model in scripts else None
-            notes = _postprocess(built, model, gen, shims[gen], floors, digest, strict=model not in scripts)
+            notes = _postprocess(built, model, gen, shims[gen], libs[gen], digest, strict=model not in scripts)
             dest = out / f"{model}.fmu"
             # a name of this process's own: builds of the same folder may run at once
             tmp_dest = dest.with_name(f".{dest.name}.{os.getpid()}.part")

@@ -9,9 +9,10 @@ import shutil
 import subprocess
 from pathlib import Path
 
+from . import elf
 from .paths import SHIM_DIR
 
-__all__ = ["compile_shim", "mingw", "shim_sources", "elf_symbol", "pystate_offset"]
+__all__ = ["compile_shim", "mingw", "shim_sources", "pystate_offset"]
 
 CFLAGS = ["-std=c11", "-O2", "-Wall", "-Wextra", "-Wno-unused-parameter", "-Werror"]
 MINGW = "x86_64-w64-mingw32-gcc"
@@ -72,41 +73,9 @@ def compile_shim(gen: int, out: Path, real_lib: str, include=None, windows: bool
 PYSTATE_SYMBOL = "_ZN12_GLOBAL__N_17pyStateE"
 
 
-def elf_symbol(data: bytes, name: str):
-    """(value, size) of a symbol in the .symtab of an ELF64 little-endian shared
-    object, or None (stripped, or no such symbol).
-
-    Parameters
-    ----------
-    data : bytes
-        The library's bytes.
-    name : str
-        The (mangled) symbol name.
-    """
-    import struct
-    if data[:4] != b"\x7fELF" or data[4] != 2 or data[5] != 1:
-        return None
-    shoff, = struct.unpack_from("<Q", data, 0x28)
-    shentsize, shnum = struct.unpack_from("<HH", data, 0x3A)
-    sections = [struct.unpack_from("<IIQQQQIIQQ", data, shoff + i * shentsize) for i in range(shnum)]
-    for sec in sections:
-        if sec[1] != 2:  # SHT_SYMTAB
-            continue
-        strtab = sections[sec[6]]
-        off, size, entsize = sec[4], sec[5], sec[9] or 24
-        stroff = strtab[4]
-        want = name.encode()
-        for i in range(size // entsize):
-            st_name, _, _, _, st_value, st_size = struct.unpack_from("<IBBHQQ", data, off + i * entsize)
-            end = data.index(b"\0", stroff + st_name)
-            if data[stroff + st_name:end] == want:
-                return st_value, st_size
-    return None
-
-
 def pystate_offset(real_lib: bytes):
     """Offset of pythonfmu's ``pyState`` in its library (for the shim's exit fix), or None."""
-    sym = elf_symbol(real_lib, PYSTATE_SYMBOL)
+    sym = elf.symbol(real_lib, PYSTATE_SYMBOL)
     if sym is None or sym[1] != 16:   # a std::shared_ptr is two pointers
         return None
     return sym[0]
