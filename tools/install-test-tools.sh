@@ -19,8 +19,9 @@ SUDO=""
 # libtbb12: Ecos.  python3 + libpython3.11: the plain Debian CPython (no numpy)
 # that the FMU host tests run the FMUs under, with env -i.  mingw-w64: the
 # win64 shims (built, not run).  binutils: objdump for the glibc-floor check.
+# g++: build_fmus.py compiles pythonfmu's C++ library (static libstdc++).
 need_apt=""
-for pkg in libtbb12 python3 libpython3.11 gcc-mingw-w64-x86-64 binutils unzip; do
+for pkg in libtbb12 python3 libpython3.11 gcc-mingw-w64-x86-64 binutils unzip g++; do
     dpkg -s "$pkg" >/dev/null 2>&1 || need_apt="$need_apt $pkg"
 done
 if [ -n "$need_apt" ] && command -v apt-get >/dev/null 2>&1; then

@@ -98,11 +98,8 @@ def _postprocess(fmu, model, gen, shims, linux_lib, digest=None, strict=True):
             if name.endswith(".so"):
                 _check_floor(model, name, data)
             zout.writestr(name, data)
-        floor = exportlib.requirements(linux_lib)
         zout.writestr("documentation/index.html",
-                      docs.index_html(model, md, gen == 3, f"{floor} (compiled by fmubuild from pythonfmu"
-                                      f"{'3' if gen == 3 else ''}'s sources; libstdc++ linked in)",
-                                      user=not strict))
+                      docs.index_html(model, md, gen == 3, exportlib.requirements(linux_lib), user=not strict))
         zout.writestr("resources/BUILD_DIGEST.txt", digest or source_digest(model))
     fmu.write_bytes(buf.getvalue())
     return notes

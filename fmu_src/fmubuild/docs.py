@@ -69,20 +69,27 @@ input samples (as the bench's sampled-data loop does) instead of interpolating i
 _HOST = """
 <h2>Host requirements</h2>
 <ul>
-<li>Linux x86_64 with glibc &ge; {glibc}; the FMU's own library (the status shim) loads on glibc
-2.17; pythonfmu's bundled library needs {pyfmu_floor}.</li>
-<li>CPython 3.10-3.13 with its shared library (libpython3.X.so). In a Python host (fmpy,
-libcosimpy) the host's interpreter is used. In a C host the FMU loads libpython itself, from
-<code>$HYDROSERVO_LIBPYTHON</code>, else the <code>python3</code> on PATH (asked through sysconfig),
-else /usr/lib/x86_64-linux-gnu, /usr/lib64, /usr/lib, /usr/local/lib (libpython3.13 .. 3.10); if
-none is found instantiation fails with an error message listing where it looked.</li>
+<li>Linux x86_64 with glibc &ge; 2.17 (Ubuntu 14.04+, Debian 8+, RHEL/CentOS 7+), nothing of
+libstdc++: the status shim needs glibc 2.7 symbols, pythonfmu{three}'s library, compiled by the
+bench's build from pythonfmu{three}'s sources, needs symbol versions up to {pyfmu_floor}, and
+libgcc_s.so.1 (on every glibc system).</li>
+<li>CPython &ge; {python} with its shared library (libpython3.X.so), any version from there on:
+pythonfmu{three}'s library uses Python's stable ABI (tested with 3.10-3.13). In a Python host
+(fmpy, libcosimpy) the host's interpreter is used. In a C host the FMU loads libpython itself,
+from <code>$HYDROSERVO_LIBPYTHON</code>, else the <code>python3</code> on PATH (asked through
+sysconfig), else /usr/lib/x86_64-linux-gnu, /usr/lib64, /usr/lib, /usr/local/lib
+(libpython3.14 .. 3.8); if none is found instantiation fails with an error message listing where
+it looked.</li>
 <li>No other package: the physics core and the pythonfmu runtime are inside the FMU
 (<code>resources/</code>). numpy is optional (without it the core runs on Python lists, with the
 same numbers; the rig's sensor noise and line dynamics need numpy). numba is optional: when
 importable, the kernels are compiled once into a per-user cache (<code>~/.cache/hydroservo</code>,
 or <code>$HYDROSERVO_CACHE_DIR</code>), warmed by a background process, never in doStep;
 <code>HYDROSERVO_JIT=off</code> disables it.</li>
-<li>Windows: a win64 status shim is included when the FMU was built with mingw-w64; untested.</li>
+<li>Windows x86-64 (built, never run): when the FMU was built with mingw-w64 the DLL named after
+the model is the status shim in front of pythonfmu{three}'s own DLL, which imports python3.dll:
+the folder of a 64-bit CPython &ge; {python} (python3.dll and python3X.dll) must be on PATH, or
+both DLLs copied beside the FMU's DLLs (binaries/{winplat}/ of the unzipped FMU){msvc}.</li>
 </ul>"""
 
 
@@ -120,7 +127,7 @@ def index_html(model: str, md_bytes: bytes, fmi3: bool, pyfmu_floor: str, user: 
     fmi3 : bool
         True for an FMI 3.0 FMU.
     pyfmu_floor : str
-        The platform floor of the bundled pythonfmu library, as text.
+        The symbol versions pythonfmu's Linux library needs, as text.
     user : bool
         A user's own script (not one of the bench's FMUs): no equations, no
         claims about the bench's life-cycle checks, only the host requirements
@@ -143,7 +150,10 @@ def index_html(model: str, md_bytes: bytes, fmi3: bool, pyfmu_floor: str, user: 
            _CONVENTION_ME if me else _CONVENTION_CS,
            "" if me else _LIFECYCLE_CS.format(v="3.0" if fmi3 else "2.0", n=3 if fmi3 else 2,
                                               first=_FIRST_STEP[fmi3])]),
-        _HOST.format(glibc="2.17 (shim)", pyfmu_floor=html.escape(pyfmu_floor)),
+        _HOST.format(pyfmu_floor=html.escape(pyfmu_floor), three="3" if fmi3 else "",
+                     python="3.9" if fmi3 else "3.8", winplat="x86_64-windows" if fmi3 else "win64",
+                     msvc="" if fmi3 else "; it also needs the Microsoft Visual C++ 2015-2022 "
+                                          "redistributable (x64: msvcp140.dll, vcruntime140.dll)"),
         "<h2>Variables</h2>", _variables_table(root, fmi3),
         "<p>Built by the hydroservo bench (fmubuild).</p></body></html>",
     ]

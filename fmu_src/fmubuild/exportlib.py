@@ -41,6 +41,8 @@ import sysconfig
 import tarfile
 import tempfile
 import time
+from importlib.metadata import PackageNotFoundError, distribution
+from importlib.metadata import version as installed_version
 from pathlib import Path
 
 from . import elf
@@ -170,19 +172,27 @@ def _sdist(quiet):
     return data
 
 
+def _installed(dist, path):
+    """A file or folder of an installed distribution (not whatever copy of the
+    package a loaded FMU put on sys.path)."""
+    try:
+        return Path(distribution(dist).locate_file(path))
+    except PackageNotFoundError:
+        raise RuntimeError(f"{dist} is not installed (pip install '.[tools]')") from None
+
+
 def _sources(gen, quiet):
     """{path below src/: bytes} of the C++ sources of the FMI ``gen`` library."""
     if gen == 3:
-        import pythonfmu3
-        src = Path(pythonfmu3.__file__).parent / "pythonfmu-export" / "src"
+        src = _installed("pythonfmu3", "pythonfmu3/pythonfmu-export/src")
         files = {p.relative_to(src).as_posix(): p.read_bytes() for p in sorted(src.rglob("*"))
                  if p.suffix in (".cpp", ".hpp", ".h")}
         if not files:
             raise RuntimeError(f"{src}: no C++ sources in the installed pythonfmu3")
         return files
-    import pythonfmu
-    if pythonfmu.__version__ != PYTHONFMU_VERSION:
-        raise RuntimeError(f"pythonfmu {pythonfmu.__version__} is installed; fmubuild builds the library of "
+    installed = installed_version("pythonfmu")
+    if installed != PYTHONFMU_VERSION:
+        raise RuntimeError(f"pythonfmu {installed} is installed; fmubuild builds the library of "
                            f"pythonfmu {PYTHONFMU_VERSION} (pip install pythonfmu=={PYTHONFMU_VERSION})")
     prefix = FMI2_SDIST[3]
     files = {}
@@ -323,10 +333,10 @@ def floor_problems(data: bytes) -> list:
 
 def requirements(data: bytes) -> str:
     """The newest symbol version a Linux library needs per provider, as text,
-    e.g. ``"GLIBC 2.14, GCC 4.2.0"``."""
+    glibc first, e.g. ``"GLIBC 2.14, GCC 4.2.0"``."""
     best = {}
     for _, version in elf.version_needs(data):
         prefix, _, number = version.rpartition("_")
         if prefix and _version_key(number) > best.get(prefix, ((),))[0]:
             best[prefix] = (_version_key(number), number)
-    return ", ".join(f"{k} {v[1]}" for k, v in sorted(best.items()))
+    return ", ".join(f"{k} {v[1]}" for k, v in sorted(best.items(), key=lambda kv: (kv[0] != "GLIBC", kv[0])))

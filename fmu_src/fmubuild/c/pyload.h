@@ -7,10 +7,12 @@
  *
  *   1. $HYDROSERVO_LIBPYTHON (the path of a libpython3.X.so);
  *   2. the `python3` on PATH, asked through sysconfig (LIBDIR/LDLIBRARY,
- *      LIBDIR/INSTSONAME; Debian's python3 gives /usr/lib/x86_64-linux-gnu);
+ *      LIBDIR/INSTSONAME, LIBDIR/MULTIARCH/INSTSONAME: Debian 12's python3
+ *      gives LIBDIR /usr/lib/x86_64-linux-gnu, Debian 11's and Ubuntu
+ *      20.04's /usr/lib with the library in /usr/lib/x86_64-linux-gnu);
  *   3. the usual library folders (/usr/lib/x86_64-linux-gnu, /usr/lib64,
  *      /usr/lib, /usr/local/lib, or the colon-separated list
- *      $HYDROSERVO_LIBPYTHON_FOLDERS), libpython3.13 down to libpython3.10;
+ *      $HYDROSERVO_LIBPYTHON_FOLDERS), libpython3.14 down to libpython3.8;
  *
  * and starts the interpreter (Py_InitializeEx(0), then releases the GIL as a
  * Python host would).  Python started here is never finalized: it ends with
@@ -72,7 +74,8 @@ static void *libpython_from_path_python3(void) {
                     "d = s.get_config_var('LIBDIR') or ''; "
                     "v = sys.version_info; "
                     "print('%d.%d' % v[:2]); "
-                    "[print(os.path.join(d, s.get_config_var(k) or '')) for k in ('LDLIBRARY', 'INSTSONAME')]\" "
+                    "[print(os.path.join(d, s.get_config_var(k) or '')) for k in ('LDLIBRARY', 'INSTSONAME')]; "
+                    "print(os.path.join(d, s.get_config_var('MULTIARCH') or '', s.get_config_var('INSTSONAME') or ''))\" "
                     "</dev/null 2>/dev/null", "r");
     char line[1024], ver[32] = "";
     void *h = NULL;
@@ -101,7 +104,7 @@ static void *libpython_from_folders(void) {
     const char *list = env ? env : defaults;
     char path[1200], dirs[2048];
     snprintf(dirs, sizeof dirs, "%s", list);
-    for (int v = 13; v >= 10; v--) {
+    for (int v = 14; v >= 8; v--) {
         char copy[2048];
         snprintf(copy, sizeof copy, "%s", dirs);
         for (char *save = NULL, *d = strtok_r(copy, ":", &save); d; d = strtok_r(NULL, ":", &save))
@@ -112,7 +115,7 @@ static void *libpython_from_folders(void) {
             }
     }
     char msg[2300];
-    snprintf(msg, sizeof msg, "libpython3.{13,12,11,10}.so[.1.0] in %s%s (none loadable)", dirs,
+    snprintf(msg, sizeof msg, "libpython3.14 .. 3.8 (.so[.1.0]) in %s%s (none loadable)", dirs,
              env ? " ($HYDROSERVO_LIBPYTHON_FOLDERS)" : "");
     where_add(msg);
     return NULL;

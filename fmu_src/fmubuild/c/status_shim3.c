@@ -62,7 +62,7 @@ static int load(void) {
     lib_failed = 1;
     if (!ensure_python()) {
         snprintf(lib_error, sizeof lib_error,
-                 "status shim: no Python found: this FMU needs CPython 3.10-3.13 with its shared "
+                 "status shim: no Python found: this FMU needs CPython >= 3.9 with its shared "
                  "library (libpython3.X.so); set HYDROSERVO_LIBPYTHON to its path. Looked in: %s",
                  py_where);
         return 0;
