@@ -429,10 +429,12 @@ def _libpython_of(minor):
     return next((c for c in cands if c.is_file()), None)
 
 
-@pytest.mark.parametrize("minor", [10, 11, 12, 13])
-def test_fmusim_with_each_cpython_3_10_to_3_13(fmus, minor, tmp_path):
-    """The FMI 2 and FMI 3 plants in fmusim with libpython 3.10 ... 3.13 (HYDROSERVO_LIBPYTHON):
-    the same numbers as with fmpy (3.10 has no tomllib: the core's own reader is used)."""
+@pytest.mark.parametrize("minor", [8, 9, 10, 11, 12, 13])
+def test_fmusim_with_each_cpython_3_8_to_3_13(fmus, minor, tmp_path):
+    """The FMI 2 and FMI 3 plants in fmusim with libpython 3.8 ... 3.13 (HYDROSERVO_LIBPYTHON):
+    the same numbers as with fmpy (3.10 and older have no tomllib: the core's own reader is
+    used). pythonfmu's libraries use the stable ABI, so the Python code sets the minimum: with
+    3.8 the FMI 3 plant fails with the import error (pythonfmu3 needs 3.9), not a crash."""
     lib = _libpython_of(minor)
     if lib is None:
         pytest.skip(f"no shared libpython3.{minor} installed here")
@@ -441,6 +443,10 @@ def test_fmusim_with_each_cpython_3_10_to_3_13(fmus, minor, tmp_path):
     env = dict(CLEAN, HYDROSERVO_LIBPYTHON=str(lib), HYDROSERVO_JIT="off")
     for model in ("HydraulicPlant", "HydraulicPlant3"):
         proc = _fmusim(fmus[model], tmp_path / f"{model}.csv", 200 * H, inp, env=env)
+        if model == "HydraulicPlant3" and minor < 9:
+            assert 0 < proc.returncode < 128, (proc.returncode, proc.stdout + proc.stderr)
+            assert "does not import" in proc.stdout + proc.stderr
+            continue
         assert proc.returncode == 0, (lib, proc.stdout + proc.stderr)
         got = _read_csv(tmp_path / f"{model}.csv")
         for name in ("x", "p1", "p2"):

@@ -247,29 +247,3 @@ def test_the_floor_check_names_what_is_too_new(tmp_path):
     assert "needs libstdc++.so.6" in problems, problems
     assert (("GLIBC", (2, 34)) in _versions(lib))   # objdump agrees
 
-
-# --- the stable ABI: any CPython from the Python code's minimum on ---------------------------------
-@pytest.mark.interop
-@pytest.mark.parametrize("minor", [8, 9])
-def test_older_cpythons_run_the_fmus_through_the_stable_abi(fmus, minor, tmp_path):
-    """pythonfmu's libraries, compiled against this Python's headers, use only
-    the stable ABI: in fmusim with libpython 3.8 / 3.9 the FMI 2 plant gives
-    fmpy's numbers, as the FMI 3 plant does with 3.9; with 3.8 the FMI 3 plant
-    fails with the import error (pythonfmu3's Python code needs 3.9), not a crash."""
-    from test_fmu_hosts import CLEAN, H, _fmpy_run, _fmusim, _libpython_of, _max_rel, _read_csv, _write_input
-    lib = _libpython_of(minor)
-    if lib is None:
-        pytest.skip(f"no shared libpython3.{minor} installed here")
-    inp = _write_input(tmp_path / "in.csv", "HydraulicPlant", 200)
-    ref = _fmpy_run(fmus["HydraulicPlant"], inp, 200 * H, tmp_path / "ref.json")
-    env = dict(CLEAN, HYDROSERVO_LIBPYTHON=str(lib), HYDROSERVO_JIT="off")
-    for model in ("HydraulicPlant", "HydraulicPlant3"):
-        proc = _fmusim(fmus[model], tmp_path / f"{model}.csv", 200 * H, inp, env=env)
-        if model == "HydraulicPlant3" and minor < 9:
-            assert 0 < proc.returncode < 128, (proc.returncode, proc.stdout + proc.stderr)
-            assert "does not import" in proc.stdout + proc.stderr
-            continue
-        assert proc.returncode == 0, (lib, proc.stdout + proc.stderr)
-        got = _read_csv(tmp_path / f"{model}.csv")
-        for name in ("x", "p1", "p2"):
-            assert _max_rel(got[name][:201], ref[name][:201]) <= 1e-9, (lib, model, name)

@@ -95,7 +95,7 @@ def _postprocess(fmu, model, gen, shims, linux_lib, digest=None, strict=True):
                     if name == f"binaries/{plat}/{model}{'.dll' if win else '.so'}" and plat in shims:
                         zout.writestr(f"binaries/{plat}/{real}", data if win else linux_lib)
                         data = shims[plat].read_bytes()
-            if name.endswith(".so"):
+            if name.startswith("binaries/") and name.endswith(".so"):
                 _check_floor(model, name, data)
             zout.writestr(name, data)
         zout.writestr("documentation/index.html",
