@@ -2,10 +2,11 @@
 compiled from their own sources for the platform floor of the FMUs: x86_64
 Linux with glibc >= 2.17 (manylinux2014's floor) and no libstdc++ of the host.
 
-The Linux libraries pythonfmu 0.7.0 and pythonfmu3 0.3.4 ship need
-GLIBC_2.32 (``__libc_single_threaded``, from GCC 11+'s libstdc++ headers) and
-GLIBCXX_3.4.30 (GCC 12's libstdc++), resp. GLIBCXX_3.4.22, which Ubuntu 20.04,
-Debian 11, RHEL 7/8 do not have.  fmubuild compiles the same C++ sources:
+The Linux library pythonfmu 0.7.0 ships needs GLIBC_2.32
+(``__libc_single_threaded``, from GCC 11+'s libstdc++ headers) and
+GLIBCXX_3.4.30 (GCC 12's libstdc++): not on Ubuntu 20.04, Debian 11, RHEL 8;
+pythonfmu3 0.3.4's needs GLIBCXX_3.4.22: not on RHEL 7.  fmubuild compiles
+the same C++ sources:
 
 - FMI 2.0: pythonfmu 0.7.0's wheel and sdist carry no C++ sources; the sdist
   of pythonfmu 0.6.9 does (``pip download``, SHA-256 pinned, cached).  Its C++
