@@ -74,7 +74,7 @@ libstdc++: the status shim needs glibc 2.7 symbols, pythonfmu{three}'s library, 
 bench's build from pythonfmu{three}'s sources, needs symbol versions up to {pyfmu_floor}, and
 libgcc_s.so.1 (on every glibc system).</li>
 <li>CPython &ge; {python} with its shared library (libpython3.X.so), any version from there on:
-pythonfmu{three}'s library uses Python's stable ABI (tested with 3.10-3.13). In a Python host
+pythonfmu{three}'s library uses Python's stable ABI (tested with {python}-3.13). In a Python host
 (fmpy, libcosimpy) the host's interpreter is used. In a C host the FMU loads libpython itself,
 from <code>$HYDROSERVO_LIBPYTHON</code>, else the <code>python3</code> on PATH (asked through
 sysconfig), else /usr/lib/x86_64-linux-gnu, /usr/lib64, /usr/lib, /usr/local/lib
