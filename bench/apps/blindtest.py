@@ -38,11 +38,15 @@ import numpy as np
 from bench.diagnosis.candidates import ALL_EFFECTS
 from bench.emulator import EFFECTS, OUTSIDE_EFFECTS
 
-__all__ = ["CLASSES", "GROUPS", "draw_effect", "make_case", "run_case", "plan", "summarise", "blindtest"]
+__all__ = ["CLASSES", "GROUPS", "EMULATORS", "emulator_module", "draw_effect", "make_case", "run_case", "plan",
+           "summarise", "blindtest"]
 
 CLASSES = ALL_EFFECTS
 EFFECT_CLASSES = tuple(c for c in CLASSES if c != "none")
 GROUPS = ("single", "none", "two", "outside", "weak")
+#: rig emulators the cases can be drawn on: this module's plan/make_case, or the independent
+#: emulator written from the literature (bench.independent_emulator.cases, its own groups)
+EMULATORS = ("bench", "independent")
 WEAK_STRENGTHS = (0.25, 0.5, 0.75)
 #: effect parameters drawn log-uniformly (they span decades)
 _LOG = {("leakage", "C")}
@@ -139,6 +143,17 @@ def plan(per_effect=10, n_none=40, n_two=12, n_outside=12, per_weak=3, seed=0, g
     return jobs
 
 
+def emulator_module(emulator="bench"):
+    """The module whose ``plan``, ``make_case`` and ``GROUPS`` draw the cases of an emulator."""
+    import sys
+    if emulator == "independent":
+        from bench.independent_emulator import cases
+        return cases
+    if emulator == "bench":
+        return sys.modules[__name__]
+    raise ValueError(f"unknown emulator '{emulator}'; known: {', '.join(EMULATORS)}")
+
+
 def make_case(case_id, effect, seed, folder, strength=1.0):
     """Record the two traces of one case into folder; returns (paths, truth record, emulator).
 
@@ -185,13 +200,13 @@ def _parameter_check(res, emu):
     return out
 
 
-def run_case(case_id, group, effects, strength, seed, folder, keep=False):
+def run_case(case_id, group, effects, strength, seed, folder, keep=False, emulator="bench"):
     """Make and diagnose one case (in a worker process); returns its result row."""
     from bench.diagnosis.diagnose import diagnose
     from bench.traces import read_trace
 
     t0, c0 = time.perf_counter(), time.process_time()
-    paths, truth, emu = make_case(case_id, effects, seed, Path(folder), strength)
+    paths, truth, emu = emulator_module(emulator).make_case(case_id, effects, seed, Path(folder), strength)
     if group == "none" or not effects:
         label = "none"
     elif group == "outside":
@@ -306,7 +321,7 @@ def summarise(rows):
            "false_attribution_none": (float(np.mean([r["predicted"] not in ("none", "unexplained")
                                                      for r in none_rows])) if none_rows else float("nan")),
            "cases": len(rows), "groups": {}}
-    for g in GROUPS:
+    for g in dict.fromkeys(list(GROUPS) + [r["group"] for r in rows]):
         rs = [r for r in rows if r["group"] == g]
         if rs:
             out["groups"][g] = {"cases": len(rs), "right": int(sum(correct(r) for r in rs)),
@@ -429,7 +444,8 @@ def write_markdown(summary, out, title="Blind test of the diagnosis", preface=""
             "two": "both withheld effects named (`effects`)", "outside": "`unexplained`",
             "weak": "the withheld class named (strength 0.25-0.75)"}
     for g, v in s["groups"].items():
-        L.append(f"| {g} | {v['cases']} | {v['right']} | {v['rate']:.2f} | {what[g]} |")
+        L.append(f"| {g} | {v['cases']} | {v['right']} | {v['rate']:.2f} | "
+                 f"{what.get(g, 'both named' if g == 'two' else 'the first withheld effect named')} |")
     L += ["", f"- macro top-1 over the nine single-effect classes: **{s['macro_top1_single']:.2f}**",
           f"- false attribution on {s['none_cases']} no-effect rigs (a class named): "
           f"**{s['false_attribution_none']:.3f}**"]
@@ -477,13 +493,18 @@ def write_markdown(summary, out, title="Blind test of the diagnosis", preface=""
 
 
 def blindtest(per_effect=10, seed=0, out="out/blindtest", workers=2, classes=EFFECT_CLASSES, progress=True,
-              groups=GROUPS, n_none=40, n_two=12, n_outside=12, per_weak=3, calibrate=False, keep=False):
-    """Run (or resume) the campaign; returns the summary dict (and writes it into out)."""
+              groups=GROUPS, n_none=40, n_two=12, n_outside=12, per_weak=3, calibrate=False, keep=False,
+              emulator="bench"):
+    """Run (or resume) the campaign; returns the summary dict (and writes it into out).
+
+    ``emulator``: "bench" (this module's cases) or "independent" (the cases and
+    groups of bench.independent_emulator.cases).
+    """
     from bench.progress import Progress
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = plan(per_effect, n_none, n_two, n_outside, per_weak, seed, groups, classes)
+    jobs = emulator_module(emulator).plan(per_effect, n_none, n_two, n_outside, per_weak, seed, groups, classes)
     stream_path = out / "cases.jsonl"
     rows = []
     if stream_path.exists():
@@ -502,7 +523,7 @@ def blindtest(per_effect=10, seed=0, out="out/blindtest", workers=2, classes=EFF
             ProcessPoolExecutor(max_workers=workers) as pool, \
             Progress(total=len(jobs), desc="blind test", unit="case", enabled=progress) as bar:
         bar.update(len(rows))
-        futs = [pool.submit(run_case, *j, str(out / "cases" / j[0]), keep) for j in todo]
+        futs = [pool.submit(run_case, *j, str(out / "cases" / j[0]), keep, emulator) for j in todo]
         for f in as_completed(futs):
             r = f.result()
             rows.append(r)

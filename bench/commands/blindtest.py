@@ -14,10 +14,15 @@ def add_arguments(p):
     p.add_argument("--per-weak", type=int, default=3,
                    help="weak cases per class and strength 0.25/0.5/0.75 (default 3)")
     p.add_argument("--groups", default=None,
-                   help="comma-separated subset of: single, none, two, outside, weak (default all)")
+                   help="comma-separated subset of: single, none, two, outside, weak (default all); with "
+                        "--emulator independent: single, weak, droop, dominant, outside, none, two, "
+                        "transducers, transducers_none, or the sets set1, set2, set3")
+    p.add_argument("--emulator", default="bench", choices=("bench", "independent"),
+                   help="rig emulator the cases are drawn on: the bench's own (default) or the one "
+                        "written independently from the literature (bench.independent_emulator)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="out/blindtest", help="output folder (default out/blindtest); "
-                   "a campaign resumes from its cases.jsonl")
+    p.add_argument("--out", default=None, help="output folder (default out/blindtest, or "
+                   "out/blindtest-independent with --emulator independent); a campaign resumes from its cases.jsonl")
     p.add_argument("--workers", type=int, default=2, help="parallel worker processes")
     p.add_argument("--classes", default=None, help="comma-separated subset of the classes")
     p.add_argument("--calibrate", action="store_true",
@@ -28,7 +33,7 @@ def add_arguments(p):
 def run(args):
     from hydroservo.errors import BenchError
 
-    from bench.apps.blindtest import EFFECT_CLASSES, GROUPS, blindtest
+    from bench.apps.blindtest import EFFECT_CLASSES, blindtest, emulator_module
 
     classes = EFFECT_CLASSES
     if args.classes:
@@ -36,12 +41,18 @@ def run(args):
         bad = [c for c in classes if c not in EFFECT_CLASSES]
         if bad:
             raise BenchError(f"--classes: unknown class(es) {', '.join(bad)}; known: {', '.join(EFFECT_CLASSES)}")
-    groups = GROUPS
+    module = emulator_module(args.emulator)
+    groups = module.GROUPS
     if args.groups:
         groups = tuple(g.strip() for g in args.groups.split(","))
-        bad = [g for g in groups if g not in GROUPS]
+        known = tuple(module.GROUPS) + tuple(getattr(module, "GROUP_SETS", ()))
+        bad = [g for g in groups if g not in known]
         if bad:
-            raise BenchError(f"--groups: unknown group(s) {', '.join(bad)}; known: {', '.join(GROUPS)}")
+            raise BenchError(f"--groups: unknown group(s) {', '.join(bad)}; known: {', '.join(known)}")
+        if hasattr(module, "expand_groups"):
+            groups = module.expand_groups(groups)
+    if args.out is None:
+        args.out = "out/blindtest" if args.emulator == "bench" else "out/blindtest-independent"
     for name in ("per_effect", "n_none", "n_two", "n_outside", "per_weak", "workers"):
         v = getattr(args, name)
         if v < (1 if name == "workers" else 0) or v > 10000:
@@ -49,7 +60,7 @@ def run(args):
                              f"{1 if name == 'workers' else 0} and 10000")
     s = blindtest(args.per_effect, args.seed, args.out, args.workers, classes, groups=groups,
                   n_none=args.n_none, n_two=args.n_two, n_outside=args.n_outside, per_weak=args.per_weak,
-                  calibrate=args.calibrate, keep=args.keep)
+                  calibrate=args.calibrate, keep=args.keep, emulator=args.emulator)
     print(report_text(s))
     print(f"outputs: {args.out}/summary.json, cases.csv, confusion.csv, detection.csv, reliability.csv, "
           f"confusion.svg, cases.jsonl")
