@@ -62,9 +62,10 @@ def draw(name, rng, strength=1.0):
         d["dead_time"] = round(_u(rng, 0.2e-3, 0.8e-3) * s / _H) * _H if rng.random() < 0.5 else 0.0
         return {name: d}
     if name == "line_dynamics":
-        # transmission lines with first quarter-wave mode c/(4L) 150-240 Hz, wave speed
-        # 900-1300 m/s, loss damping 0.01-0.05, 50-90 % of V10/V20 in the lines: that share * s
-        return {name: {"f1_hz": _u(rng, 150.0, 240.0), "wave_speed": _u(rng, 900.0, 1300.0),
+        # transmission lines with quarter-wave frequency c/(4L) 175-280 Hz (the loaded first mode,
+        # lowered by the losses and the chamber's compliance, lies near 0.85 c/(4L): 150-240 Hz),
+        # wave speed 900-1300 m/s, loss damping 0.01-0.05, 50-90 % of V10/V20 in the lines: share * s
+        return {name: {"f1_hz": _u(rng, 175.0, 280.0), "wave_speed": _u(rng, 900.0, 1300.0),
                        "zeta": _u(rng, 0.01, 0.05), "frac": s * _u(rng, 0.5, 0.9),
                        "length_ratio": _u(rng, 0.9, 1.1),
                        "tap": "manifold" if rng.random() < 0.75 else "port"}}
