@@ -205,8 +205,9 @@ def test_line_resonance_in_the_manifold_pressure(rig):
     f1 = 220.0
     eff = {"line_dynamics": {"f1_hz": f1, "wave_speed": 1100.0, "zeta": 0.02, "frac": 0.8,
                              "length_ratio": 1.0, "tap": "manifold"}}
-    a, _ = _run(rig, eff, "excite")
+    a, truth = _run(rig, eff, "excite")
     b, _ = _run(rig, None, "excite")
+    assert truth[:, :2].min() >= -1e5            # the line ends cavitate at the floor, no lower
     fr, pa = welch(a[:, P1], fs=500, nperseg=512)
     _, pb = welch(b[:, P1], fs=500, nperseg=512)
     m = fr > 60

@@ -355,9 +355,14 @@ def valve_ports(t, y, u_old, u_new, t_sw, P, H, h, m_now):
         return y[P1], y[P2], qa, qb, qa, qb, qs
     z1 = P[LINE_ZC1]
     z2 = P[LINE_ZC2]
-    pa = valve_end_pressure(y[CA1], z1, uv, 0.0, ps, 1, P)
-    pb = valve_end_pressure(y[CA2], z2, uv, 0.0, ps, 2, P)
-    qa, qb, qs = port_flows(uv, pa, pb, ps, P)
+    # a line end that would fall below the floor cavitates: held at the floor, the wave leaving it
+    # carries (p_floor - c)/Zc (the vapour cavity takes up the difference to the valve's flow)
+    pf = P[P_FLOOR]
+    pa = max(valve_end_pressure(y[CA1], z1, uv, 0.0, ps, 1, P), pf)
+    pb = max(valve_end_pressure(y[CA2], z2, uv, 0.0, ps, 2, P), pf)
+    _, _, qs = port_flows(uv, pa, pb, ps, P)
+    qa = (pa - y[CA1]) / z1
+    qb = (pb - y[CA2]) / z2
     q1 = (y[CB1] - y[P1]) / z1
     q2 = (y[CB2] - y[P2]) / z2
     return pa, pb, qa, qb, q1, q2, qs

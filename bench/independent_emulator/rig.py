@@ -17,8 +17,8 @@ from .loop import simulate
 
 #: fine RK4 steps per 2 ms sample (h = 50 us)
 N_SUB = 40
-#: rig values that get the nuisance tolerance
-TOLERANCED = ("bore", "rod", "V10", "V20", "mass", "ps", "beta", "c1", "c2", "c3", "c4",
+#: plant values that get the nuisance tolerance (the areas, not bore and rod: an area is the parameter)
+TOLERANCED = ("A1", "A2", "V10", "V20", "mass", "ps", "beta", "c1", "c2", "c3", "c4",
               "coulomb_pos", "coulomb_neg")
 
 
@@ -89,6 +89,8 @@ class IndependentRig:
     def __post_init__(self):
         rng = np.random.default_rng(self.seed)
         vals = dict(self.rig.values)
+        vals["A1"] = math.pi * vals["bore"] ** 2 / 4.0
+        vals["A2"] = math.pi * (vals["bore"] ** 2 - vals["rod"] ** 2) / 4.0
         self.deviations = {}
         for k in TOLERANCED:
             d = float(rng.uniform(-self.tolerance, self.tolerance)) if self.tolerance else 0.0
@@ -104,8 +106,7 @@ class IndependentRig:
     def _nominal_plant(v):
         P = np.zeros(L.N_P)
         P[L.STROKE] = v["stroke"]
-        P[L.A1] = math.pi * v["bore"] ** 2 / 4.0
-        P[L.A2] = math.pi * (v["bore"] ** 2 - v["rod"] ** 2) / 4.0
+        P[L.A1], P[L.A2] = v["A1"], v["A2"]
         P[L.V10], P[L.V20], P[L.MASS] = v["V10"], v["V20"], v["mass"]
         P[L.PS], P[L.PR], P[L.BETA] = v["ps"], v["pr"], v["beta"]
         P[L.C1], P[L.C2], P[L.C3], P[L.C4] = v["c1"], v["c2"], v["c3"], v["c4"]
