@@ -20,8 +20,8 @@ import numpy as np
 from hydroservo.closed_loop import COLUMNS
 from hydroservo.controller import N_CSTATE, S_FD, S_VHAT, control
 from hydroservo.trajectory import evaluate
-from numba import njit
 
+from .jit import kernel
 from .layout import (
     A1,
     A2,
@@ -62,12 +62,12 @@ N_COLUMNS = len(COLUMNS)
 N_RING = 512
 
 
-@njit(cache=True)
+@kernel
 def _quantise(v, q):
     return v if q <= 0.0 else np.round(v / q) * q
 
 
-@njit(cache=True)
+@kernel
 def _record_history(H, m, t, y, u_old, u_new, t_sw, P):
     pa, pb, qa, qb, q1, q2, _ = valve_ports(t, y, u_old, u_new, t_sw, P, H, 1.0, m)
     r = m % H.shape[0]
@@ -82,7 +82,7 @@ def _record_history(H, m, t, y, u_old, u_new, t_sw, P):
     return pa, pb
 
 
-@njit(cache=True)
+@kernel
 def simulate_into(rec, truth, P, S, Pc, Pt, y, n_sub, Ts, aa, noise, hum):
     """Run len(rec) samples of the closed loop from plant state y.
 

@@ -39,8 +39,8 @@ sources in docs/blindtest/INDEPENDENT.md):
 import math
 
 import numpy as np
-from numba import njit
 
+from .jit import kernel
 from .layout import (
     A1,
     A2,
@@ -144,13 +144,13 @@ GMS_KREL = np.array([0.1, 0.2, 0.3, 0.4])
 N_HIST = 8
 
 
-@njit(cache=True)
+@kernel
 def sroot(dp, dp_t):
     """Signed regularised root dp / (dp^2 + dp_t^2)^(1/4) of the orifice law."""
     return dp / math.sqrt(math.sqrt(dp * dp + dp_t * dp_t))
 
 
-@njit(cache=True)
+@kernel
 def land_opening(u, P):
     """Opening of the land that a command u >= 0 opens (eqs. 1-2 use o(u) = u)."""
     if u <= 0.0:
@@ -166,7 +166,7 @@ def land_opening(u, P):
     return u - uo * math.tanh(u / uo)
 
 
-@njit(cache=True)
+@kernel
 def port_flows(uv, pa, pb, ps, P):
     """(q_a into side 1, q_b into side 2, q_s drawn from supply) through the valve at opening uv."""
     dpt = P[DP_T]
@@ -188,7 +188,7 @@ def port_flows(uv, pa, pb, ps, P):
     return qa, qb, qs
 
 
-@njit(cache=True)
+@kernel
 def bulk_modulus(p, P):
     """Effective bulk modulus beta_e(p) of oil with entrained air (gauge p)."""
     beta = P[BETA]
@@ -216,7 +216,7 @@ def bulk_modulus(p, P):
     return (1.0 + g) / (1.0 / beta + h)
 
 
-@njit(cache=True)
+@kernel
 def friction_level(speed, d, x, P):
     """Friction magnitude at speed |v| moving in direction d (+1/-1): the Stribeck curve."""
     if d > 0:
@@ -229,7 +229,7 @@ def friction_level(speed, d, x, P):
     return lvl + friction_patch(x, P)
 
 
-@njit(cache=True)
+@kernel
 def breakaway(d, x, P):
     """Static (breakaway) friction in direction d."""
     if d > 0:
@@ -239,7 +239,7 @@ def breakaway(d, x, P):
     return fs + friction_patch(x, P)
 
 
-@njit(cache=True)
+@kernel
 def friction_patch(x, P):
     """Extra friction along the stroke: a rough patch (Gaussian bump) or a ripple."""
     kind = int(P[PATCH_KIND])
@@ -251,7 +251,7 @@ def friction_patch(x, P):
     return P[PATCH_F] * (0.5 + 0.5 * math.sin(2.0 * math.pi * (x - P[PATCH_X]) / P[PATCH_W]))
 
 
-@njit(cache=True)
+@kernel
 def stop_force(x, v, P):
     """End stops as stiff penalty springs with damping."""
     s = P[STROKE]
@@ -262,7 +262,7 @@ def stop_force(x, v, P):
     return 0.0
 
 
-@njit(cache=True)
+@kernel
 def external_force(t, y, P):
     """Force of an external load on the piston (against +x)."""
     kind = int(P[EXT_KIND])
@@ -273,13 +273,13 @@ def external_force(t, y, P):
     return 0.0
 
 
-@njit(cache=True)
+@kernel
 def applied_force(t, y, P):
     """Fluid force p1 A1 - p2 A2 minus the external load, plus the stops."""
     return y[P1] * P[A1] - y[P2] * P[A2] - external_force(t, y, P) + stop_force(y[X], y[V], P)
 
 
-@njit(cache=True)
+@kernel
 def leak_flow(x, dp, P):
     """Internal leakage side 1 -> side 2: laminar C(x) dp plus a turbulent part."""
     cl = P[LEAK_CL]
@@ -292,7 +292,7 @@ def leak_flow(x, dp, P):
     return q
 
 
-@njit(cache=True)
+@kernel
 def history_at(H, t, h, m_now, col):
     """Linear interpolation of history column col at time t (fine grid m*h, ring buffer)."""
     NB = H.shape[0]
@@ -306,7 +306,7 @@ def history_at(H, t, h, m_now, col):
     return (1.0 - f) * H[i % NB, col] + f * H[(i + 1) % NB, col]
 
 
-@njit(cache=True)
+@kernel
 def valve_end_pressure(c, zc, uv, pb_or_pa, ps, side, P):
     """Pressure at a line's valve end: p = c + Zc q(p), solved by safeguarded Newton."""
     lo = -1.0e7
@@ -334,7 +334,7 @@ def valve_end_pressure(c, zc, uv, pb_or_pa, ps, side, P):
     return p
 
 
-@njit(cache=True)
+@kernel
 def valve_opening(t, y, u_old, u_new, t_sw, P):
     """Spool opening (command held, dead time, spool dynamics, null bias), |opening| <= 1."""
     if int(P[SPOOL_ORDER]) == 0:
@@ -345,7 +345,7 @@ def valve_opening(t, y, u_old, u_new, t_sw, P):
     return min(max(uv, -1.0), 1.0)
 
 
-@njit(cache=True)
+@kernel
 def valve_ports(t, y, u_old, u_new, t_sw, P, H, h, m_now):
     """(pa, pb, qa, qb, q into chamber 1, q into chamber 2, qs): valve-end and chamber-end flows."""
     uv = valve_opening(t, y, u_old, u_new, t_sw, P)
@@ -368,7 +368,7 @@ def valve_ports(t, y, u_old, u_new, t_sw, P, H, h, m_now):
     return pa, pb, qa, qb, q1, q2, qs
 
 
-@njit(cache=True)
+@kernel
 def rhs(t, y, dy, mode, gstick, u_old, u_new, t_sw, P, H, h, m_now):
     """dy/dt of the plant in mechanical mode ``mode`` (0 stuck, +1/-1 sliding; GMS: ignored)."""
     for i in range(y.shape[0]):
@@ -467,7 +467,7 @@ def rhs(t, y, dy, mode, gstick, u_old, u_new, t_sw, P, H, h, m_now):
         dy[PSN] = (y[QP] - qs - qrel) / P[SUP_CAP]
 
 
-@njit(cache=True)
+@kernel
 def rk4(t, y, hs, out, k1, k2, k3, k4, tmp, mode, gstick, u_old, u_new, t_sw, P, H, h, m_now):
     """One classical RK4 step of size hs from (t, y) into out."""
     n = y.shape[0]
@@ -488,7 +488,7 @@ def rk4(t, y, hs, out, k1, k2, k3, k4, tmp, mode, gstick, u_old, u_new, t_sw, P,
     out[P2] = max(out[P2], pf)
 
 
-@njit(cache=True)
+@kernel
 def switch_margin(t, y, mode, P):
     """Event function of the hybrid friction: > 0 while the mode holds."""
     if mode == 0:
@@ -498,7 +498,7 @@ def switch_margin(t, y, mode, P):
     return mode * y[V]
 
 
-@njit(cache=True)
+@kernel
 def mode_after(t, y, P):
     """Mode at v = 0: stuck inside the breakaway band, else sliding the way the force pushes."""
     Fa = applied_force(t, y, P)
@@ -509,7 +509,7 @@ def mode_after(t, y, P):
     return 0
 
 
-@njit(cache=True)
+@kernel
 def step(t, y, h, mode, gstick, u_old, u_new, t_sw, P, H, m_now, work):
     """Advance y by one fine step h (in place), locating friction switches; returns the mode."""
     out = work[0]
@@ -552,7 +552,7 @@ def step(t, y, h, mode, gstick, u_old, u_new, t_sw, P, H, m_now, work):
     return mode
 
 
-@njit(cache=True)
+@kernel
 def update_gms(y, gstick, v_prev, x, P):
     """GMS element switching after a step: slip at saturation, stick again when v reverses."""
     v = y[V]
@@ -569,7 +569,7 @@ def update_gms(y, gstick, v_prev, x, P):
             gstick[i] = True
 
 
-@njit(cache=True)
+@kernel
 def new_work():
     """Scratch vectors of :func:`step`."""
     return np.zeros((7, N_Y))
