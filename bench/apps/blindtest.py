@@ -20,6 +20,9 @@ Groups (``groups=``):
   offset (:data:`bench.emulator.OUTSIDE_EFFECTS`); right when "unexplained";
 - ``weak``: each class at strengths 0.25, 0.5, 0.75 (the detection table).
 
+``emulator="independent"`` draws the cases on :mod:`bench.independent_emulator` instead (a second
+emulator written from the literature, with its own groups: :mod:`bench.independent_emulator.cases`).
+
 Strength s scales an effect towards "off" in its natural coordinate: a
 leakage coefficient, overlap, air fraction, droop or parameter deviation
 times s; a spool lag (1/fn) times s; a line's volume share times s; a

@@ -69,7 +69,7 @@ def _quantise(v, q):
 
 @kernel
 def _record_history(H, m, t, y, u_old, u_new, t_sw, P):
-    pa, pb, qa, qb, q1, q2, _ = valve_ports(t, y, u_old, u_new, t_sw, P, H, 1.0, m)
+    pa, pb, qa, qb, q1, q2, _ = valve_ports(t, y, u_old, u_new, t_sw, P)
     r = m % H.shape[0]
     H[r, 0] = pa
     H[r, 1] = qa

@@ -346,7 +346,7 @@ def valve_opening(t, y, u_old, u_new, t_sw, P):
 
 
 @kernel
-def valve_ports(t, y, u_old, u_new, t_sw, P, H, h, m_now):
+def valve_ports(t, y, u_old, u_new, t_sw, P):
     """(pa, pb, qa, qb, q into chamber 1, q into chamber 2, qs): valve-end and chamber-end flows."""
     uv = valve_opening(t, y, u_old, u_new, t_sw, P)
     ps = y[PSN] if int(P[SUP_MODEL]) != 0 else P[PS]
@@ -375,7 +375,7 @@ def rhs(t, y, dy, mode, gstick, u_old, u_new, t_sw, P, H, h, m_now):
         dy[i] = 0.0
     x = y[X]
     v = y[V]
-    pa, pb, qa, qb, q1, q2, qs = valve_ports(t, y, u_old, u_new, t_sw, P, H, h, m_now)
+    pa, pb, qa, qb, q1, q2, qs = valve_ports(t, y, u_old, u_new, t_sw, P)
     # lines: characteristics low-pass filtered towards the far end's wave of time T ago
     if int(P[LINE_ON]) != 0:
         tl = t - P[LINE_T]
