@@ -49,6 +49,11 @@ def add_arguments(p):
     g.add_argument("--release", type=float, default=None,
                    help="seconds a session waits in ERROR_RESOLVED for STC_reset or "
                         "STC_deregister before the slave goes back to ALIVE (default 30)")
+    g.add_argument("--master-timeout", type=float, default=None,
+                   help="seconds without any datagram from the master (no command, no control "
+                        "PDU, no INF_state), in any state, after which the master is taken as "
+                        "gone: fail-safe u = 0 and the session released, so a crashed master "
+                        "never locks the slave (default 30, with or without --heartbeat)")
     g.add_argument("--default-scope", action="store_true",
                    help="lenient (like DCPLib xslave's switch): a data id without CFG_scope gets "
                         "Initialization_Run_NonRealTime at STC_prepare instead of "
@@ -143,6 +148,7 @@ def _check_numbers(args):
     from hydroservo.errors import BenchError
     checks = [("--watchdog", args.watchdog, False), ("--timeout", args.timeout, False),
               ("--heartbeat", args.heartbeat, False), ("--release", args.release, False),
+              ("--master-timeout", args.master_timeout, False),
               ("--window", args.window, False), ("--duration", args.duration, False),
               ("--mute-after", args.mute_after, True)]
     for flag, value, zero_ok in checks:
@@ -174,7 +180,13 @@ def run_plant(args):
 
     from hydroservo.errors import BenchError
 
-    from bench.hil.plant_slave import DEFAULT_RELEASE, DEFAULT_WINDOW, DcpPlantSlave, open_plant_model
+    from bench.hil.plant_slave import (
+        DEFAULT_MASTER_TIMEOUT,
+        DEFAULT_RELEASE,
+        DEFAULT_WINDOW,
+        DcpPlantSlave,
+        open_plant_model,
+    )
     bind = _addr(args.bind or DEFAULT_ADDR, "--bind")
     effects = None
     if args.effects:
@@ -186,6 +198,8 @@ def run_plant(args):
     try:
         slave = DcpPlantSlave(model, bind, heartbeat=args.heartbeat,
                               release=args.release if args.release is not None else DEFAULT_RELEASE,
+                              master_timeout=(args.master_timeout if args.master_timeout is not None
+                                              else DEFAULT_MASTER_TIMEOUT),
                               watchdog=args.watchdog,
                            window=args.window if args.window is not None else DEFAULT_WINDOW,
                            faults=_faults(args), describe=args.describe, report_path=args.report,

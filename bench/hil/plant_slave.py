@@ -26,12 +26,27 @@ bench's safety rules:
   INF_state for S seconds the slave goes to ERROR_HANDLING (fail-safe
   u = 0, error code PROTOCOL_ERROR_HEARTBEAT_MISSED for INF_error) and
   ERROR_RESOLVED, announced by NTF_state_changed, and waits there for
-  STC_reset or STC_deregister.  Without it (the default) the master's
-  silence changes no state, as DCP requires of a slave that does not
+  STC_reset or STC_deregister.  Without it (the default) a short silence
+  of the master changes no state, as DCP requires of a slave that does not
   monitor heartbeats; in RUNNING the watchdog still closes the valve.  A
   session left in ERROR_RESOLVED by a master that never comes back is
   released to ALIVE after ``--release`` seconds (announced, logged), so the
   slave can serve the next master.
+- **A silent master is gone.**  Whatever the heartbeat setting, a master
+  that sends nothing at all (no control PDU, no command, no INF_state) for
+  ``--master-timeout`` seconds (default :data:`DEFAULT_MASTER_TIMEOUT`) in
+  any state of a session is taken as gone: ERROR_HANDLING (fail-safe
+  u = 0), ERROR_RESOLVED, then ALIVE, each announced, the session reported
+  ended.  A crashed or killed master never holds the slave.
+- **Any datagram leaves the slave serving.**  The sender is checked before
+  anything is decoded: a datagram from an address that is not the master's
+  (or one of its configured output targets) costs a counter and nothing
+  else; of those only STC_register (refused: busy) and INF_state are
+  answered, at most :data:`FOREIGN_ANSWERS_PER_S` per second.  Datagrams of
+  the master are decoded and checked as DCPLib's slave checks them; a
+  response or notification sent to the slave is dropped and counted.  A
+  datagram that raises anyway is counted (``internal_errors``), logged, and
+  takes the session to the error path; it never ends the process.
 
 HIL timing convention (the sampled-data convention of docs/INTERFACES.md):
 the slave runs its own 500 Hz clock from the moment it enters RUNNING,
@@ -46,7 +61,12 @@ id ends the wait as well, an older one is taken as the latest value but
 counted late, so a far-ahead or restarted sequence id costs at most one
 step's wait and the socket is read at every step whatever the ids.  When
 no fresh command has come for ``watchdog`` seconds, the fail-safe u = 0
-(valve closed) is applied until commands resume (reported).
+(valve closed) is applied until commands resume (reported).  The work on
+datagrams per step is bounded in time, not in count: the slave reads until
+the command deadline while it waits for the command, and drains what is
+queued for at most :data:`DRAIN_FRACTION` of Ts after it, so a flood from
+another sender (dropped at the address check, a few microseconds each)
+neither delays the step nor leaves the master's commands queued behind it.
 
 Counters of the command channel (received, fresh, duplicates, reordered,
 late, lost, malformed, held steps, watchdog trips, fail-safe steps,
@@ -69,15 +89,25 @@ from bench.hil import dcp
 from bench.hil.dcp import Error, PduType, State
 from bench.hil.realtime import Pacer, Timing, format_summary, quiet_gc
 
-__all__ = ["DEFAULT_WINDOW", "DEFAULT_RELEASE", "FmuPlantModel", "CorePlantModel",
-           "open_plant_model", "InputChannel", "DcpPlantSlave", "write_reports"]
+__all__ = ["DEFAULT_WINDOW", "DEFAULT_RELEASE", "DEFAULT_MASTER_TIMEOUT", "FmuPlantModel",
+           "CorePlantModel", "open_plant_model", "InputChannel", "DcpPlantSlave", "write_reports"]
 
 #: Fraction of Ts the slave waits for the command of a step.
 DEFAULT_WINDOW = 0.8
 #: Seconds a session left in ERROR_RESOLVED waits for STC_reset/deregister.
 DEFAULT_RELEASE = 30.0
-#: Datagrams read at most per period (a flood cannot stall the pacing).
-MAX_READS_PER_STEP = 64
+#: Seconds without any datagram from the master after which its session is released.
+DEFAULT_MASTER_TIMEOUT = 30.0
+#: Fraction of Ts spent at most on draining queued datagrams once a step's command is in.
+DRAIN_FRACTION = 0.2
+#: Answers at most per second to senders that are not the master (busy NACK, INF_state).
+FOREIGN_ANSWERS_PER_S = 20
+#: Control PDU types a sender that is not the master gets an answer to.
+_FOREIGN_ANSWERED = frozenset({PduType.STC_register, PduType.INF_state})
+#: PDU types a slave never takes (sent by slaves): responses and notifications.
+_TO_MASTERS = frozenset({PduType.RSP_ack, PduType.RSP_nack, PduType.RSP_state_ack,
+                         PduType.RSP_error_ack, PduType.RSP_log_ack, PduType.NTF_state_changed,
+                         PduType.NTF_log})
 
 
 def log_stderr(msg):
@@ -451,6 +481,10 @@ class DcpPlantSlave:
     release
         Seconds a session waits in ERROR_RESOLVED for STC_reset or
         STC_deregister before the slave goes back to ALIVE by itself.
+    master_timeout
+        Seconds without any datagram from the master, in any state of a
+        session, after which the master is taken as gone and the session
+        released (error path, then ALIVE).
     watchdog
         Seconds without a fresh command before the fail-safe u = 0.
     window
@@ -463,9 +497,10 @@ class DcpPlantSlave:
     def __init__(self, model, bind=("127.0.0.1", 0), rate=500.0, heartbeat=None,
                  release=DEFAULT_RELEASE, watchdog=0.05, window=DEFAULT_WINDOW, faults=None,
                  log=log_stderr, spin_ns=None, describe=None, report_path=None,
-                 record_steps=False, default_scope=False):
-        for name, value, lo in (("watchdog", watchdog, 0.0), ("release", release, 0.0)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > lo):
+                 record_steps=False, default_scope=False, master_timeout=DEFAULT_MASTER_TIMEOUT):
+        for name, value in (("watchdog", watchdog), ("release", release),
+                            ("master-timeout", master_timeout)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise BenchError(f"hil: --{name} {value!r}: must be a positive number of seconds")
         if heartbeat is not None and not (math.isfinite(heartbeat) and heartbeat > 0):
             raise BenchError(f"hil: --heartbeat {heartbeat!r}: must be a positive number of seconds")
@@ -482,6 +517,7 @@ class DcpPlantSlave:
         self.vars = self.desc.by_vr()
         self.heartbeat = heartbeat
         self.release = float(release)
+        self.master_timeout = float(master_timeout)
         self.watchdog = float(watchdog)
         self.window = float(window)
         self.log = log
@@ -489,10 +525,12 @@ class DcpPlantSlave:
         self.reports = []
         self.proto = dcp.SlaveProtocol(self.desc, default_scope)
         self.unattached = 0   # datagrams read while no master is registered
+        self._answers = [0.0, 0]  # [start of the second, answers in it] to other senders
         self._reset_session()
 
     # -- session state
     def _reset_session(self):
+        self.link.detach()
         self.proto.state = State.ALIVE
         self.proto.dcp_id = 0
         self.proto.clear()
@@ -504,6 +542,8 @@ class DcpPlantSlave:
         self.foreign = 0
         self.malformed = 0
         self.nacks = 0
+        self.internal_errors = 0
+        self.ended_reason = None
         self.events = []
         self.codecs_in = {}
         self.codecs_out = {}
@@ -527,9 +567,10 @@ class DcpPlantSlave:
         return self.proto.numerator / self.proto.denominator
 
     def _limited_log(self, key, msg):
+        """Log the first five of a kind, then the 10th, 100th, 1000th ... and every 10000th."""
         n = self._log_counts.get(key, 0) + 1
         self._log_counts[key] = n
-        if n <= 5 or n % 100 == 0:
+        if n <= 5 or n % 10000 == 0 or (n < 10000 and str(n).rstrip("0") == "1"):
             self.log(f"{msg} ({n} so far)")
 
     # -- responses
@@ -560,16 +601,32 @@ class DcpPlantSlave:
 
     # -- datagrams
     def handle(self, data, addr, current=-1):
-        """Handle one datagram (any PDU, any sender) outside the loop's fast path."""
+        """Handle one datagram (any PDU, any sender) outside the loop's fast path.
+
+        The sender is checked first (:meth:`_foreign`: nothing of a
+        datagram from another address is decoded beyond its type byte).
+        Whatever the bytes, this returns: a datagram that raises in the
+        checks is counted as an internal error, logged, and takes a
+        registered session to the error path (fail-safe)."""
+        if self.state != State.ALIVE and addr not in self.peers:
+            self._foreign(data, addr)
+            return
+        try:
+            self._handle(data, addr, current)
+        except Exception as exc:  # noqa: BLE001 - no datagram may end the slave
+            self.internal_errors += 1
+            what = f"0x{data[0]:02X}" if data else "empty"
+            msg = (f"internal error on a datagram (type {what}, {len(data)} bytes) from "
+                   f"{_addr(addr)}: {type(exc).__name__}: {exc}")
+            self._limited_log("internal", msg)
+            if self.state not in (State.ALIVE, State.ERROR_HANDLING, State.ERROR_RESOLVED):
+                self._error(Error.PROTOCOL_ERROR_GENERIC, msg)
+
+    def _handle(self, data, addr, current):
         now = time.perf_counter_ns()
         try:
             pdu = dcp.decode(data)
         except dcp.MalformedPdu as exc:
-            if self.state != State.ALIVE and addr not in self.peers:
-                self.foreign += 1
-                self._limited_log("foreign", f"datagram from {_addr(addr)} dropped: not the "
-                                  f"master ({_addr(self.master)})")
-                return
             if self.state == State.ALIVE:
                 self.unattached += 1
             if exc.header is not None:
@@ -579,9 +636,6 @@ class DcpPlantSlave:
             self.malformed += 1
             self._limited_log("malformed", f"malformed datagram from {_addr(addr)} dropped ({exc})")
             return
-        if self.state != State.ALIVE and addr not in self.peers:
-            self._foreign(pdu, addr)
-            return
         if pdu.type == PduType.DAT_input_output:
             if self.state == State.ALIVE:
                 self.unattached += 1
@@ -590,6 +644,12 @@ class DcpPlantSlave:
             return
         if self.state == State.ALIVE and pdu.type != PduType.STC_register:
             self.unattached += 1
+        if pdu.type in _TO_MASTERS or "receiver" not in pdu.fields:
+            if self.state != State.ALIVE:
+                self.rejected += 1
+            self._limited_log("to-master", f"{pdu.type.name} from {_addr(addr)} dropped: a "
+                              f"response or notification, not a PDU for a slave")
+            return
         self.last_rx_ns = now
         v = self.proto.check(pdu)
         if v.action == "info":
@@ -623,21 +683,42 @@ class DcpPlantSlave:
             self.log(f"{what} seq {seq} from {_addr(addr)} refused: {v.error.name}"
                      + (f" ({v.reason})" if v.reason else ""))
 
-    def _foreign(self, pdu, addr):
-        """A PDU from an address that is not the registered master's."""
+    def _foreign(self, data, addr):
+        """A datagram from an address that is not the registered master's (nor
+        one of its output targets): counted; STC_register is refused (busy)
+        and INF_state answered, at most FOREIGN_ANSWERS_PER_S a second;
+        everything else is dropped without being decoded."""
         self.foreign += 1
-        if pdu.type == PduType.STC_register:
-            self.log(f"STC_register from {_addr(addr)} refused: busy, serving the master "
-                     f"{_addr(self.master)} (state {self.state.name})")
-            self._send(dcp.encode(PduType.RSP_nack, resp_seq=pdu.seq, sender=pdu.receiver,
-                                  exp_seq=(pdu.seq + 1) & 0xFFFF,
-                                  error=Error.PROTOCOL_ERROR_PDU_NOT_ALLOWED_IN_THIS_STATE), addr)
-        elif pdu.type == PduType.INF_state:
-            self._send(dcp.encode(PduType.RSP_state_ack, resp_seq=pdu.seq,
-                                  sender=self.proto.dcp_id, state_id=self.state), addr)
-        else:
-            self._limited_log("foreign", f"{pdu.type.name} from {_addr(addr)} ignored: not the "
-                              f"master ({_addr(self.master)})")
+        ptype = data[0] if data else None
+        if ptype in _FOREIGN_ANSWERED and self._may_answer_foreign():
+            try:
+                pdu = dcp.decode(data)
+            except dcp.MalformedPdu:
+                pdu = None
+            if pdu is not None and pdu.type == PduType.STC_register:
+                self.log(f"STC_register from {_addr(addr)} refused: busy, serving the master "
+                         f"{_addr(self.master)} (state {self.state.name})")
+                self._send(dcp.encode(PduType.RSP_nack, resp_seq=pdu.seq, sender=pdu.receiver,
+                                      exp_seq=(pdu.seq + 1) & 0xFFFF,
+                                      error=Error.PROTOCOL_ERROR_PDU_NOT_ALLOWED_IN_THIS_STATE),
+                           addr)
+                return
+            if pdu is not None and pdu.type == PduType.INF_state:
+                self._send(dcp.encode(PduType.RSP_state_ack, resp_seq=pdu.seq,
+                                      sender=self.proto.dcp_id, state_id=self.state), addr)
+                return
+        self._limited_log("foreign", f"datagram from {_addr(addr)} dropped: not the master "
+                          f"({_addr(self.master)})")
+
+    def _may_answer_foreign(self):
+        now = time.monotonic()
+        window = self._answers
+        if now - window[0] >= 1.0:
+            window[0], window[1] = now, 0
+        if window[1] >= FOREIGN_ANSWERS_PER_S:
+            return False
+        window[1] += 1
+        return True
 
     def _registered(self, pdu, addr):
         before = self.unattached
@@ -647,6 +728,7 @@ class DcpPlantSlave:
         self.proto.registered(pdu)
         self.master = addr
         self.peers = {addr}
+        self.link.attach(addr)   # the master's datagrams in a kernel queue of their own
         self.log(f"registered by master {_addr(addr)} (DCP id {pdu.receiver})")
 
     # -- transitions (after the RSP_ack)
@@ -834,13 +916,16 @@ class DcpPlantSlave:
                             f"heartbeat missed: no INF_state from {_addr(self.master)} for "
                             f"{self.heartbeat:g} s in state {st.name}: ERROR_HANDLING, "
                             f"fail-safe u = 0")
-            if st == State.ERROR_RESOLVED and \
-                    (time.perf_counter_ns() - self.last_rx_ns) * 1e-9 > self.release:
+            silent = (time.perf_counter_ns() - self.last_rx_ns) * 1e-9
+            if st == State.ERROR_RESOLVED and silent > self.release:
                 ended = (f"master {_addr(self.master)} gone: no STC_reset or STC_deregister "
                          f"within {self.release:g} s in ERROR_RESOLVED; session released "
                          f"(back to ALIVE)")
                 self.log(ended)
                 self._ntf(State.ALIVE)
+            elif st != State.ALIVE and silent > self.master_timeout:
+                self._master_gone(st)
+        ended = self.ended_reason or ended
         if self.proto.error_code != Error.NONE and ended == "deregistered":
             ended = f"deregistered after {self.proto.error_code.name}"
         report = self.session_report(ended)
@@ -851,6 +936,20 @@ class DcpPlantSlave:
         report["master"] = master
         return report
 
+    def _master_gone(self, state, t=None):
+        """The master sent nothing for master_timeout s: the error path, then ALIVE."""
+        at = f" at t = {t:.3f} s" if t is not None else ""
+        ended = (f"master {_addr(self.master)} gone: nothing from it for "
+                 f"{self.master_timeout:g} s in state {state.name}{at} (--master-timeout); "
+                 f"fail-safe u = 0, session released (back to ALIVE)")
+        if state not in (State.ERROR_HANDLING, State.ERROR_RESOLVED):
+            self._error(Error.PROTOCOL_ERROR_HEARTBEAT_MISSED, ended)
+        else:
+            self.events.append(ended)
+            self.log(ended)
+        self._ntf(State.ALIVE)
+        self.ended_reason = ended
+
     def _run(self):
         """The paced loop of RUNNING (see the module docstring)."""
         model, link = self.model, self.link
@@ -859,7 +958,9 @@ class DcpPlantSlave:
         timing = self.timing = Timing(Ts, 16384)
         clock = time.perf_counter_ns
         window_ns = int(self.window * Ts * 1e9)
+        drain_ns = int(DRAIN_FRACTION * Ts * 1e9)
         watchdog_ns = int(self.watchdog * 1e9)
+        gone_ns = int(self.master_timeout * 1e9)
         hb_ns = int(self.heartbeat * 1e9) if self.heartbeat else None
         cfg = self.proto.config
         outs = [(self.codecs_out[d], self.targets[d]) for d in cfg.running_ids(self.codecs_out)]
@@ -879,11 +980,13 @@ class DcpPlantSlave:
         start = getattr(self, "_run_start", 0)
         t_start = time.time()
         while start and time.time() < start and self.state == State.RUNNING:
-            if time.time() - t_start > 3600:
+            if time.time() - t_start > dcp.MAX_START_DELAY:
                 break
             pkt = link.recv(min(0.05, max(0.0, start - time.time())))
             if pkt is not None:
                 self.handle(*pkt)
+            if (time.perf_counter_ns() - self.last_rx_ns) > gone_ns:
+                self._master_gone(State.RUNNING)
         if self.state != State.RUNNING:
             return
         offset = None
@@ -910,17 +1013,33 @@ class DcpPlantSlave:
                 cmd_deadline = pacer.deadline(k) + window_ns
                 want = k + offset if offset is not None else None
                 n_new = ch.n_new
-                for _ in range(MAX_READS_PER_STEP):
+                drain_end = None
+                # until the command is in: read up to the command deadline; then drain
+                # what is queued for at most drain_ns (time-bounded, whatever the rate)
+                while True:
                     waiting = primary is not None and (ch.highest < want if want is not None
                                                        else ch.n_new == n_new)
-                    rest = cmd_deadline - clock() if waiting else 0
-                    pkt = recv(rest * 1e-9 if rest > 0 else 0)
+                    c_now = clock()
+                    if waiting:
+                        rest = cmd_deadline - c_now
+                        if rest <= 0:
+                            break
+                    else:
+                        if drain_end is None:
+                            drain_end = c_now + drain_ns
+                        elif c_now >= drain_end:
+                            break
+                        rest = 0
+                    pkt = recv(rest * 1e-9)
                     if pkt is None:
-                        if waiting and clock() < cmd_deadline:
+                        if waiting:
                             continue
                         break
                     data, addr = pkt
-                    if len(data) == in_size and data[0] == 0xF0 and addr in peers:
+                    if addr not in peers:
+                        self._foreign(data, addr)
+                        continue
+                    if len(data) == in_size and data[0] == 0xF0:
                         vals = unpack(data)
                         if vals[2] == in_id and all(map(math.isfinite, vals[3:])):
                             r = clock()
@@ -960,6 +1079,11 @@ class DcpPlantSlave:
                         self.events.append(msg)
                         self.log(msg)
                     model.set_inputs(u)
+                if c2 - self.last_rx_ns > gone_ns:
+                    timing.wall_end_ns = clock()
+                    self.steps_run = k
+                    self._master_gone(State.RUNNING, t)
+                    break
                 if hb_ns and c2 - self.last_state_request_ns > hb_ns:
                     timing.wall_end_ns = clock()
                     self.steps_run = k
@@ -992,6 +1116,7 @@ class DcpPlantSlave:
              "outputs_sent": {str(d): c.seq for d, c in self.codecs_out.items()},
              "rejected_control": self.rejected, "foreign": self.foreign,
              "malformed": self.malformed, "nacks": self.nacks,
+             "internal_errors": self.internal_errors, "master_timeout_s": self.master_timeout,
              "before_register": getattr(self, "unattached_before", 0),
              "error_code": self.proto.error_code.name,
              "heartbeat_s": self.heartbeat,
@@ -1011,7 +1136,8 @@ class DcpPlantSlave:
                  f"  commands: received {c['received']}, fresh {c['fresh']}, held {c['held']}, "
                  f"late {c['late']}, lost {c['lost']}, duplicates {c['duplicates']}, "
                  f"reordered {c['reordered']}, malformed {r['malformed']}",
-                 f"  from other senders {r['foreign']}, refused control PDUs {r['nacks']}",
+                 f"  from other senders {r['foreign']}, refused control PDUs {r['nacks']}, "
+                 f"internal errors {r.get('internal_errors', 0)}",
                  f"  watchdog ({r['watchdog']['timeout_s'] * 1e3:g} ms): {r['watchdog']['trips']} "
                  f"trip(s), {r['watchdog']['failsafe_steps']} fail-safe step(s)"]
         if r["timing"]:

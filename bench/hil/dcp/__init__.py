@@ -152,6 +152,7 @@ from bench.hil.dcp.states import (
                                      AUTOMATIC,
                                      CAST_ALLOWED,
                                      DATA_STATES,
+                                     MAX_START_DELAY,
                                      TRANSITIONS,
                                      Configuration,
                                      SlaveProtocol,
@@ -165,5 +166,5 @@ __all__ = ["MAJOR_VERSION", "MASTER_ID", "MINOR_VERSION", "UDP_IPv4", "DataType"
            "decode", "decode_value", "encode", "encode_value", "ip_to_u32", "u32_to_ip",
            "FMI_TO_DCP", "SlaveDescription", "SlaveVariable", "description_from_model", "fmu_uuid",
            "parse_slave_description", "slave_description_xml", "ALLOWED", "AUTOMATIC",
-           "CAST_ALLOWED", "DATA_STATES", "TRANSITIONS", "Configuration", "SlaveProtocol", "Verdict",
+           "CAST_ALLOWED", "DATA_STATES", "MAX_START_DELAY", "TRANSITIONS", "Configuration", "SlaveProtocol", "Verdict",
            "cast_allowed", "check_transition", "FaultInjector", "Link", "parse_hostport"]

@@ -1,6 +1,7 @@
 """The UDP link of the HIL loop (one socket, control and data PDUs) and its
 seeded fault injector."""
 import random
+import select
 import socket
 
 from bench.hil.dcp.constants import PduType
@@ -160,7 +161,17 @@ class FaultInjector:
 
 
 class Link:
-    """One UDP socket: control PDUs and data PDUs to/from one peer.
+    """One UDP port: control PDUs and data PDUs to/from one peer.
+
+    :meth:`attach` gives one sender (a slave's registered master) a queue of
+    its own in the kernel: a second socket on the same address, connected
+    to that sender, so the kernel delivers its datagrams there and nowhere
+    else, and everything from other senders into the first socket.  A
+    flood from another address then fills only the first socket's buffer:
+    it can be dropped, but it can never push the peer's datagrams out.
+    :meth:`recv` reads the peer's queue first.  The port is bound without
+    address reuse (a second process cannot bind it); reuse is switched on
+    after the bind, for the peer socket only.
 
     Parameters
     ----------
@@ -176,6 +187,7 @@ class Link:
 
     def __init__(self, bind=("127.0.0.1", 0), peer=None, faults=None, rcvbuf=1 << 20):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.rcvbuf = rcvbuf
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
         except OSError:
@@ -187,6 +199,43 @@ class Link:
         self.send_errors = 0
         self.sent = 0
         self._timeout = None
+        self.peer_sock = None
+        self.attached = None
+
+    def attach(self, addr):
+        """Give ``addr`` its own kernel queue (see the class docstring); False
+        where the system does not allow it (then everything comes through
+        the one socket, as before)."""
+        self.detach()
+        ps = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            ps.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                ps.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.rcvbuf)
+            except OSError:
+                pass
+            ps.bind(self.addr)
+            ps.connect(addr)
+            ps.setblocking(False)
+        except OSError:
+            ps.close()
+            return False
+        finally:
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
+            except OSError:
+                pass
+        self.peer_sock, self.attached = ps, tuple(addr)
+        self.sock.settimeout(0.0)
+        self._timeout = 0.0
+        return True
+
+    def detach(self):
+        """Back to one socket (what is queued for the attached peer is dropped)."""
+        if self.peer_sock is not None:
+            self.peer_sock.close()
+            self.peer_sock = self.attached = None
 
     def send(self, data, addr=None):
         """Send a control PDU (never fault-injected)."""
@@ -213,7 +262,11 @@ class Link:
                 self.send(d, addr)
 
     def recv(self, timeout):
-        """(data, addr), or None after ``timeout`` s (0: poll)."""
+        """(data, addr), or None after ``timeout`` s (0: poll); the attached
+        peer's datagrams first."""
+        ps = self.peer_sock
+        if ps is not None:
+            return self._recv_two(ps, timeout)
         if timeout <= 0:
             timeout = 0.0
         if timeout != self._timeout:
@@ -226,6 +279,28 @@ class Link:
         except OSError:  # ICMP port unreachable surfaces here on some systems
             return None
 
+    def _recv_two(self, ps, timeout):
+        for sock in (ps, self.sock, None):
+            if sock is None:
+                if timeout <= 0:
+                    return None
+                try:
+                    ready, _, _ = select.select((ps, self.sock), (), (), timeout)
+                except (OSError, ValueError):
+                    return None
+                if not ready:
+                    return None
+                sock = ps if ps in ready else self.sock
+            try:
+                data = sock.recv(65536) if sock is ps else None
+                return (data, self.attached) if sock is ps else sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                continue
+            except OSError:  # a connected socket reports the peer's ICMP port unreachable
+                continue
+        return None
+
     def close(self):
-        """Close the socket."""
+        """Close the socket(s)."""
+        self.detach()
         self.sock.close()

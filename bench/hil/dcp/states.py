@@ -24,7 +24,8 @@ PDU the *verdict* DCPLib gives, in DCPLib's order:
 7. INF_state / INF_error: answered RSP_state_ack / RSP_error_ack (no ACK);
 8. the semantics (uuid, op mode, versions, time resolution, steps, value
    references, data types, network information, scope, configuration
-   complete at STC_prepare, start time): the matching error code;
+   complete at STC_prepare, start time -- not in the past, at most
+   :data:`MAX_START_DELAY` ahead): the matching error code;
 9. RSP_ack.
 
 INF_error is allowed in ERROR_HANDLING and ERROR_RESOLVED only (elsewhere
@@ -46,7 +47,11 @@ from bench.hil.dcp.constants import (
 )
 
 __all__ = ["ALLOWED", "TRANSITIONS", "AUTOMATIC", "DATA_STATES", "CAST_ALLOWED",
-           "check_transition", "cast_allowed", "Verdict", "Configuration", "SlaveProtocol"]
+           "MAX_START_DELAY", "check_transition", "cast_allowed", "Verdict", "Configuration",
+           "SlaveProtocol"]
+
+#: Seconds ahead an STC_run start time may lie (INVALID_START_TIME beyond).
+MAX_START_DELAY = 60.0
 
 _STC_ALL_WORK = (State.PREPARING, State.PREPARED, State.CONFIGURING, State.CONFIGURED,
                  State.INITIALIZING, State.INITIALIZED, State.SENDING_I, State.SYNCHRONIZING,
@@ -374,6 +379,9 @@ class SlaveProtocol:
             import time
             if pdu.start_time > 0 and pdu.start_time < int(time.time()):
                 return Error.INVALID_START_TIME, f"start time {pdu.start_time} is in the past"
+            if pdu.start_time > time.time() + MAX_START_DELAY:
+                return Error.INVALID_START_TIME, (f"start time {pdu.start_time} is more than "
+                                                  f"{MAX_START_DELAY:g} s ahead")
         return Error.NONE, ""
 
     def prepare_error(self):
