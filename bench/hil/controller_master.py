@@ -493,6 +493,11 @@ class HilMaster:
         exp, side, link, ch = self.exp, self.side, self.link, self.channel
         n = exp.n if n is None else int(n)
         Ts = exp.Ts
+        # everything the run holds is allocated before the slave leaves CONFIGURED
+        cols = side.columns
+        rec = np.full((n, len(cols) + 1), np.nan)
+        self.columns = cols + ("y_age",)
+        timing = self.timing = Timing(Ts, max(1024, n))
         self.request(PduType.STC_run, State.SYNCHRONIZED, state_id=State.CONFIGURED, start_time=0)
         # output samples sent before RUNNING (the initial outputs, or a slave that steps in
         # SYNCHRONIZED) come before sample 0 of the run
@@ -503,11 +508,7 @@ class HilMaster:
         cmd = dcp.DataCodec(DATA_COMMAND, [dcp.DataType.float64])
         sens = dcp.DataCodec(DATA_SENSORS, [dcp.DataType.float64] * len(PLANT_OUTPUTS))
         s_size, s_unpack = sens.size, sens.struct.unpack
-        cols = side.columns
-        rec = np.full((n, len(cols) + 1), np.nan)
-        self.columns = cols + ("y_age",)
         pacer = Pacer(Ts, **({"spin_ns": self.spin_ns} if self.spin_ns is not None else {}))
-        timing = self.timing = Timing(Ts, max(1024, n))
         clock = time.perf_counter_ns
         window_ns = int(self.window * Ts * 1e9)
         timeout_ns = int(self.timeout * 1e9)
@@ -641,12 +642,46 @@ class HilMaster:
             self.log(f"closing the session: {exc}")
 
     def abort(self):
-        """Best effort after a failure here: tell the slave to stop (no waiting)."""
-        st = self.slave_state
-        if st in dcp.TRANSITIONS[PduType.STC_stop]:
+        """Best effort after a failure here: the slave stopped and deregistered, so
+        that it serves the next master at once.  The slave's state is asked first
+        (INF_state; a NACK INVALID_SEQUENCE_ID gives the counter the slave
+        expects), so STC_stop carries the right sequence and state ids whatever
+        was sent or lost before the failure.  A short exchange (a few tenths of
+        a second); a slave that does not answer is left to its master timeout."""
+        if self.desc is None:
+            return
+        self.retries, self.retry_s = 1, 0.1
+        try:
+            st = self.ask_state()
+            if st in dcp.TRANSITIONS[PduType.STC_stop]:
+                self.request(PduType.STC_stop, State.STOPPED, state_id=st, wait=1.0)
+            st = self.slave_state
+            if st in dcp.TRANSITIONS[PduType.STC_deregister]:
+                self.request(PduType.STC_deregister, State.ALIVE, state_id=st, wait=1.0)
+        except HilError as exc:
+            self.log(f"aborting the session: {exc}")
+
+    def ask_state(self):
+        """The slave's state by INF_state (None without an answer); the control
+        counter follows the id a NACK says the slave expects."""
+        for _ in range(3):
             self.seq = (self.seq + 1) & 0xFFFF
-            self.link.send(dcp.encode(PduType.STC_stop, seq=self.seq, receiver=SLAVE_ID,
-                                      state_id=st))
+            seq = self.seq
+            self.link.send(dcp.encode(PduType.INF_state, seq=seq, receiver=SLAVE_ID))
+            t_end = time.monotonic() + self.retry_s
+            while time.monotonic() < t_end:
+                pkt = self.link.recv(max(1e-4, t_end - time.monotonic()))
+                pdu = self._rx_control(pkt[0]) if pkt is not None else None
+                if pdu is None or pdu.fields.get("resp_seq") != seq:
+                    continue
+                if pdu.type == PduType.RSP_state_ack:
+                    st = pdu.state_id
+                    self.slave_state = State(st) if st in State._value2member_map_ else st
+                    return self.slave_state
+                if pdu.type == PduType.RSP_nack and pdu.error == Error.INVALID_SEQUENCE_ID:
+                    self.seq = (pdu.exp_seq - 1) & 0xFFFF
+                    break
+        return None
 
     def report(self):
         return {"master": "controller", "backend": self.side.backend,
