@@ -60,6 +60,8 @@ def run(args):
     from hydroservo.rig import load_rig
 
     from bench.emulator import RigEmulator, Sensors, parse_effects
+    from bench.experiment.experiment import check_rig, check_run_size
+    from bench.experiment.isolated import CHILD_SAMPLES, call_in_child
     from bench.experiment.scenarios import get_scenario
     from bench.outputs import OutputSet, check_file
     from bench.progress import note
@@ -78,7 +80,9 @@ def run(args):
         raise BenchError(f"record: --jitter {args.jitter} must be a number in [0, 0.5)")
     # everything the user gave is checked, and the destination too, before the run
     rig = load_rig(args.rig)
+    check_rig(rig)
     scenario = get_scenario(args.scenario)
+    n_samples = check_run_size(scenario, rig)
     effects = parse_effects(args.effects)
     directory, trace_name = output_names(args)
     check_file(directory / trace_name)
@@ -88,7 +92,10 @@ def run(args):
     sensors = Sensors(noise_x=0.0, noise_p=0.0, adc_bits=0) if args.ideal_sensors else Sensors.for_rig(rig)
     emu = RigEmulator(rig, effects, sensors, seed=args.seed, jitter=args.jitter)
     note(f"record: {scenario.name}, {scenario.duration:g} s on the emulated rig", level=1)
-    rec = emu.run(scenario, args.controller, args.friction)
+    if n_samples > CHILD_SAMPLES:   # a long compiled run: in a child, so Ctrl-C stops it
+        rec = call_in_child(emu.run, scenario, args.controller, args.friction)
+    else:
+        rec = emu.run(scenario, args.controller, args.friction)
 
     with OutputSet(directory, names) as out:
         trace = out.path(trace_name)

@@ -17,15 +17,17 @@ from pathlib import Path
 
 import numpy as np
 from hydroservo import controller as ctl
-from hydroservo.errors import BenchError, ParameterError
+from hydroservo.errors import BenchError, ParameterError, RigError, ScenarioError
 from hydroservo.plant import check_plant_parameters, substeps
 from hydroservo.rig import Rig, load_rig
 
 from bench.experiment import slots as _slots
+from bench.experiment import validation
+from bench.experiment.sizes import check_samples
 
 __all__ = ["Record", "Experiment", "experiment", "initial_mode", "compare", "tracking_errors",
            "CONTROLLER_FMU", "FMU_COLUMNS", "PLANT_OUTPUTS", "CONTROLLER_IO", "resolve_scenario",
-           "parameter_names", "run_in_process"]
+           "parameter_names", "run_in_process", "check_rig", "check_run_size"]
 
 #: Which FMU runs which controller choice.
 CONTROLLER_FMU = {"nonlinear": "NonlinearController", "force": "NonlinearController",
@@ -241,8 +243,8 @@ def experiment(scenario, rig=None, controller=None, friction=None, duration=None
     if rig is None or isinstance(rig, (str, Path)):
         rig = load_rig(rig)
     if duration is not None:
-        if not duration > 0:
-            raise BenchError(f"duration = {duration!r} s must be > 0")
+        if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+            raise BenchError(f"duration = {duration!r} s must be a finite number > 0")
         scenario = replace(scenario, duration=float(duration))
     controller = controller or scenario.controller
     friction = friction or scenario.friction
@@ -252,6 +254,8 @@ def experiment(scenario, rig=None, controller=None, friction=None, duration=None
     ov = _split_overrides(overrides or {}, cfmu)
     if ov["rig"]:
         rig = rig.with_values(**ov["rig"])
+    check_rig(rig)
+    check_run_size(scenario, rig, "--duration" if duration is not None else None)
     Pc = scenario.controller_vector(rig, controller, friction)
     plant_rig = rig
     plant_only = {k: v for k, v in ov["HydraulicPlant"].items() if k in _slots.PLANT_RIG_KEYS}
@@ -273,6 +277,7 @@ def experiment(scenario, rig=None, controller=None, friction=None, duration=None
     Pt = scenario.trajectory_vector()
     if ov["Trajectory"]:
         _set_slots(Pt, _slots.TRAJECTORY_SLOTS, ov["Trajectory"], "Trajectory")
+    _check_values(scenario, Pt, Pc, P, rig["rate"], cfmu, overrides or {})
     y0 = scenario.initial_state(P)
     n_sub = substeps(P, Ts)
     for i, name in enumerate(_slots.PLANT_INITIAL):
@@ -286,6 +291,52 @@ def experiment(scenario, rig=None, controller=None, friction=None, duration=None
     return Experiment(scenario, rig if not plant_only else plant_rig, controller, friction, Ts,
                       scenario.n_samples(Ts), n_sub, P, Pc, Pt, y0, cfmu,
                       dict(overrides or {}), model_rig)
+
+
+def check_rig(rig) -> None:
+    """Raise RigError for a rig no runner can sample with (:func:`validation.rig_problem`).
+
+    Parameters
+    ----------
+    rig : Rig
+        The rig.
+    """
+    problem = validation.rig_problem(rig)
+    if problem is not None:
+        raise RigError(f"{rig.source}: {problem[1]}")
+
+
+def check_run_size(scenario, rig, flag=None) -> int:
+    """Raise SizeError unless a run of ``scenario`` on ``rig`` fits in memory
+    (:func:`bench.experiment.sizes.check_samples`); returns its samples.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario (its duration).
+    rig : Rig
+        The rig (its rate).
+    flag : str, optional
+        The option that set the duration (``--duration``), for the message.
+    """
+    n = scenario.n_samples(rig.Ts)
+    what = (f"{flag} {scenario.duration:g} s" if flag else
+            f"scenario {scenario.name}: duration {scenario.duration:g} s")
+    check_samples(n, f"{what} at {rig['rate']:g} Hz (rig {rig.source})")
+    return n
+
+
+def _check_values(scenario, Pt, Pc, P, rate, cfmu, overrides):
+    """The one validation of the values every runner gets (bench.experiment.validation)."""
+    for problem, error, model in ((validation.trajectory_problem(Pt, P, rate), ScenarioError,
+                                   "Trajectory"),
+                                  (validation.controller_problem(Pc, cfmu), ParameterError, cfmu)):
+        if problem is None:
+            continue
+        name = problem[0]
+        given = [k for k in overrides if k in (name, f"{model}.{name}")]
+        where = f"--set {given[0]}" if given else f"scenario {scenario.name}"
+        raise error(f"{where}: {problem[1]}")
 
 
 def initial_mode(exp: Experiment) -> int:
@@ -345,7 +396,9 @@ def run_in_process(scenario, rig=None, controller=None, friction=None, duration=
     """The experiment through :func:`hydroservo.closed_loop.simulate` (compiled).
 
     Returns a Record with the columns an FMU run has (the ``*_true``
-    columns dropped: no sensors), so the two compare sample by sample.
+    columns dropped: no sensors), so the two compare sample by sample.  A
+    run of more than :data:`bench.experiment.isolated.CHILD_SAMPLES` samples
+    is computed in a child process, so that Ctrl-C stops it at once.
 
     Parameters
     ----------
@@ -356,8 +409,12 @@ def run_in_process(scenario, rig=None, controller=None, friction=None, duration=
     """
     from hydroservo.closed_loop import COLUMNS as CORE_COLUMNS
     from hydroservo.closed_loop import simulate
+
+    from bench.experiment.isolated import CHILD_SAMPLES, call_in_child
     exp = experiment(scenario, rig, controller, friction, duration, overrides)
-    rec = simulate(exp.P, exp.Pc, exp.Pt, exp.y0, initial_mode(exp), exp.n, exp.Ts, exp.n_sub)
+    args = (exp.P, exp.Pc, exp.Pt, exp.y0, initial_mode(exp), exp.n, exp.Ts, exp.n_sub)
+    # a long compiled run in a child process: SIGINT/SIGTERM stop it at once
+    rec = call_in_child(simulate, *args) if exp.n > CHILD_SAMPLES else simulate(*args)
     cols = [c for c in exp.columns() if c in CORE_COLUMNS]
     data = rec[:, [CORE_COLUMNS.index(c) for c in cols]]
     meta = dict(exp.describe(), runner="in-process (hydroservo.closed_loop.simulate)")

@@ -4,6 +4,7 @@ A :class:`Scenario` turns into the core's vectors (trajectory ``Pt``,
 controller ``Pc``, initial state) for a given rig, so the in-process loop,
 the FMU master and the reference solver all run the very same experiment.
 """
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -196,12 +197,23 @@ def _parse(name, spec, source, text=None):
                   float(spec["duration"]), float(spec["x0"]), dict(spec))
     try:
         sc.controller_settings()  # validates controller and friction names
-        sc.trajectory_vector()    # validates the trajectory
+        Pt = sc.trajectory_vector()    # validates the trajectory
     except (ScenarioError, ValueError, KeyError, TypeError) as exc:
         msg = str(exc).removeprefix(f"scenario {name}: ")
         key = next((k for k in ("controller", "friction", "moves", "trajectory") if k in msg),
                    None)
         fail(msg, key)
+    # the values every runner refuses (bench.experiment.validation); the ranges that
+    # need a rig (stroke, Nyquist, forces) are checked when the experiment is resolved
+    from bench.experiment.validation import trajectory_problem
+    problem = trajectory_problem(Pt)
+    if problem is not None:
+        key = "moves" if problem[0].startswith("move_") else problem[0]
+        fail(problem[1], key)
+    for gain, value in gains.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                not math.isfinite(value):
+            fail(f"gain '{gain}' = {value!r} must be a finite number", "gains")
     return sc
 
 
