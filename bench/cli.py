@@ -16,7 +16,10 @@ Conventions shared by every command (the common parent parser here):
   a full or read-only disk) become one line ``error: ...`` on stderr and exit
   status 2; anything else is a bug and keeps its traceback;
 - numbers in messages print as plain numbers (``1.0``, never
-  ``np.float64(1.0)``).
+  ``np.float64(1.0)``);
+- SIGINT and SIGTERM are alike (:func:`bench.progress.catch_signals`): the
+  command stops, its cleanup runs (no half output, no temporary folder),
+  and one line ``interrupted`` (exit 130) or ``terminated`` (exit 143).
 
 The trace format is described in docs/FORMAT.md.
 """
@@ -157,20 +160,22 @@ def main(argv: list[str] | None = None) -> int:
     -------
     int
         Exit status: 0 success, 1 a check failed, 2 a user error, 130
-        interrupted.
+        interrupted (SIGINT), 143 terminated (SIGTERM); either prints one line.
     """
-    from bench.progress import set_verbosity
-
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    quiet = getattr(args, "quiet", False)
-    set_verbosity(-1 if quiet is True else min(int(getattr(args, "verbose", 0) or 0), 3))
-    printing = _set_numpy_printing()
     import warnings
+
+    from bench.progress import catch_signals, interrupt_status, set_verbosity
     shown = warnings.showwarning
-    warnings.showwarning = _show_warning
+    printing = None
     try:
-        status = args._run(args)
+        with catch_signals():   # from here on SIGINT and SIGTERM print one line
+            parser = build_parser()
+            args = parser.parse_args(argv)
+            quiet = getattr(args, "quiet", False)
+            set_verbosity(-1 if quiet is True else min(int(getattr(args, "verbose", 0) or 0), 3))
+            printing = _set_numpy_printing()
+            warnings.showwarning = _show_warning
+            status = args._run(args)
     except BenchError as exc:
         print(format_error(exc), file=sys.stderr)
         return 2
@@ -185,9 +190,10 @@ def main(argv: list[str] | None = None) -> int:
             print(format_error(exc), file=sys.stderr)
             return 2
         raise
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:   # SIGINT, or SIGTERM (bench.progress.Terminated)
+        message, code = interrupt_status(exc)
+        print(message, file=sys.stderr)
+        return code
     finally:
         warnings.showwarning = shown
         set_verbosity(0)

@@ -15,6 +15,7 @@ One section per kind of fault; each test fails on the code before its fix:
 """
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -185,3 +186,304 @@ def test_an_absurd_duration_is_refused_before_any_session(tmp_path):
         assert s.reports(1)[0]["ended"] == "deregistered"
     finally:
         s.close()
+
+
+# --- SIGINT and SIGTERM ------------------------------------------------------------
+
+def test_sigterm_raises_like_sigint_and_a_swallowed_one_is_raised_later():
+    """In process: SIGTERM raises Terminated (a KeyboardInterrupt); one that a callee
+    swallowed (an FMU's Python code does) is raised by the next check_interrupt(); an
+    error caused by it becomes the interruption; CPython's mark to die of SIGINT is
+    cleared where the interruption is handled."""
+    import ctypes
+
+    from hydroservo.errors import BenchError
+
+    from bench.progress import Terminated, catch_signals, check_interrupt, interrupt_status
+    with pytest.raises(Terminated), catch_signals():
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(1)
+    with pytest.raises(KeyboardInterrupt) as info, catch_signals():
+        try:                                   # what the FMU's C wrapper does with it
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1)
+        except KeyboardInterrupt:
+            pass
+        check_interrupt()
+    assert not isinstance(info.value, Terminated)
+    with pytest.raises(Terminated), catch_signals():
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1)
+        except KeyboardInterrupt:
+            raise BenchError("FMU HydraulicPlant (fatal in fmi2DoStep): Terminated()") from None
+    check_interrupt()                          # nothing pending outside
+    flag = ctypes.c_int.in_dll(ctypes.pythonapi, "_Py_UnhandledKeyboardInterrupt")
+    try:
+        exec("raise KeyboardInterrupt")
+    except KeyboardInterrupt as exc:
+        assert flag.value == 1
+        assert interrupt_status(exc) == ("interrupted", 130)
+    assert flag.value == 0
+    assert interrupt_status(Terminated()) == ("terminated", 143)
+
+
+def _start(*args, cwd=ROOT):
+    return subprocess.Popen([sys.executable, "-m", "bench", *map(str, args)], cwd=cwd,
+                            env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+
+
+def _child_cpu_seconds(run):
+    import resource
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    out = run()
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return out, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig, code, word", [(signal.SIGINT, 130, "interrupted"),
+                                             (signal.SIGTERM, 143, "terminated")])
+@pytest.mark.parametrize("how", ["fmu", "in-process"])
+def test_a_long_run_stops_on_the_signal(how, sig, code, word, tmp_path):
+    """`run` through the FMUs ignored SIGINT (the FMUs' Python code swallowed the
+    KeyboardInterrupt: the run went on and exited 0), and `--in-process` held the
+    signal until the compiled run had finished.  Now: one line, 130/143, no output;
+    the CPU time spent is a small part of what the whole run needs."""
+    extra = ["--duration", "400"] if how == "fmu" else ["--in-process", "--duration", "8000"]
+    out = tmp_path / "out"
+
+    def run():
+        p = _start("run", "position_sine_2hz", *extra, "--no-plot", "--out", out)
+        time.sleep(4.0)
+        os.kill(p.pid, sig)
+        _, err = p.communicate(timeout=120)
+        return p.returncode, err
+    (rc, err), cpu = _child_cpu_seconds(run)
+    assert rc == code and one_line(err) == word, err
+    assert not out.exists() or not any(out.iterdir())
+    if how == "in-process":    # the whole compiled run of 8000 s takes ~30 s of CPU here
+        assert cpu < 12.0, cpu
+
+
+@pytest.mark.slow
+def test_sigterm_to_diagnose_leaves_nothing(tmp_path):
+    """SIGTERM exited 143 with no message and left an empty .diagnosis-PID-* folder
+    beside --out.  Sent once that folder exists: `terminated`, 143, nothing left."""
+    from test_faults import make_inputs
+    inputs = make_inputs(tmp_path / "inputs")
+    parent = tmp_path / "results"
+    parent.mkdir()
+    p = _start("diagnose", inputs / "leaky.csv", "--out", parent / "diag")
+    t_end = time.monotonic() + 120
+    while not list(parent.glob(".diagnosis-*")) and p.poll() is None and \
+            time.monotonic() < t_end:
+        time.sleep(0.01)
+    assert p.poll() is None, "diagnose finished before its temporary folder was seen"
+    os.kill(p.pid, signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 143 and one_line(err) == "terminated", err
+    assert list(parent.iterdir()) == []
+
+
+def _children(pid):
+    r = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
+    return r.stdout.split()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("when", ["starting", "running"])
+def test_ctrl_c_of_a_dask_sweep_is_one_line(when, tmp_path):
+    """SIGINT to the whole process group (a terminal's Ctrl-C) while the Dask cluster
+    starts printed a traceback of every worker still importing, and Dask's exit handler
+    failed on the half-started cluster.  Now one line and the resume hint, exit 130."""
+    from test_faults import SWEEP_SPEC
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SWEEP_SPEC.replace("duration = 0.3", "duration = 20"))
+    out = tmp_path / "sweep"
+    p = _start("sweep", spec, "--out", out)
+    t_end = time.monotonic() + 120
+    if when == "starting":
+        while len(_children(p.pid)) < 2 and p.poll() is None and time.monotonic() < t_end:
+            time.sleep(0.01)
+    else:
+        rows = out / "results.csv"
+        while p.poll() is None and time.monotonic() < t_end and \
+                (not rows.exists() or rows.read_text().count("\n") < 2):
+            time.sleep(0.05)
+    assert p.poll() is None
+    os.killpg(p.pid, signal.SIGINT)
+    stdout, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "Error" not in err, err
+    assert [line for line in err.splitlines() if line.strip() and "sweep:" not in line] == []
+    assert stdout.strip().splitlines()[-1] == f"interrupted: complete it with --resume --out {out}"
+
+
+# --- sizes: checked against memory before anything is allocated ------------------
+
+def test_check_samples_says_how_much_and_what_limit(monkeypatch):
+    """Boundary of the memory check on a known budget, and the message."""
+    from bench.experiment import sizes
+    monkeypatch.setattr(sizes, "available_memory", lambda: (1536 * 1000, "available (test)"))
+    assert sizes.check_samples(1000, "x") == 1536 * 1000
+    with pytest.raises(sizes.SizeError) as info:
+        sizes.check_samples(1001, "--duration 2 s at 500 Hz")
+    assert str(info.value) == ("--duration 2 s at 500 Hz: 1001 samples need about 1.47 MiB "
+                               "of memory (1.5 KiB a sample), more than the 1.46 MiB "
+                               "available (test); shorten the run or lower the rate")
+    assert sizes.format_bytes(61.8 * 2 ** 40) == "61.8 TiB"
+
+
+def test_available_memory_is_the_smallest_limit(monkeypatch):
+    from bench.experiment import sizes
+    monkeypatch.setattr(sizes, "_meminfo_available", lambda: 8 << 30)
+    monkeypatch.setattr(sizes, "_cgroup_available", lambda: 2 << 30)
+    monkeypatch.setattr(sizes, "_rlimit_available", lambda: None)
+    assert sizes.available_memory() == (2 << 30, "left under this process's cgroup memory.max")
+    monkeypatch.setattr(sizes, "_rlimit_available", lambda: 1 << 30)
+    assert sizes.available_memory()[0] == 1 << 30
+
+
+def _rig_file(tmp_path, **values):
+    from hydroservo.rig import NOMINAL_RIG_FILE
+    text = NOMINAL_RIG_FILE.read_text()
+    for key, value in values.items():
+        text = re.sub(rf"(?m)^{key} = \S+", f"{key} = {value}", text)
+    path = tmp_path / "rig.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("case", ["--duration", "scenario file", "rig rate"])
+@pytest.mark.parametrize("command", ["run", "run --in-process", "record", "hil"])
+def test_absurd_sizes_are_one_line_before_any_allocation(case, command, tmp_path):
+    """`run --duration 1e9` (and a scenario file's duration = 1e9, a rig's rate = 1e9)
+    failed with `Unable to allocate 61.8 TiB`; now one line: the samples, the memory
+    they need and the limit, exit 2, nothing written."""
+    out = tmp_path / "out"
+    if case == "--duration":
+        if command == "record":
+            pytest.skip("record has no --duration")
+        args = ["position_sine_2hz", "--duration", "1e9"]
+        head = "--duration 1e+09 s at 500 Hz"
+    elif case == "scenario file":
+        if command in ("record", "hil"):
+            pytest.skip("record and hil take the shipped scenarios")
+        sc = tmp_path / "long.toml"
+        sc.write_text('[scenario.long]\ndescription = "long"\ntrajectory = "sine"\nx0 = 0.61\n'
+                      'amp = 0.005\nfreq = 2.0\ncontroller = "nonlinear"\nduration = 1e9\n')
+        args = ["long", "--scenario-file", sc]
+        head = "scenario long: duration 1e+09 s at 500 Hz"
+    else:
+        args = ["check" if command == "record" else "position_sine_2hz", "--rig",
+                _rig_file(tmp_path, rate="1e9")]
+        head = "at 1e+09 Hz (rig"
+    cmd = command.split()
+    if cmd[0] == "hil":
+        cmd = ["hil", "controller", "--backend", "core", "--plant", "127.0.0.1:9"]
+        args = [a for a in args if a != "position_sine_2hz"]
+    code, stdout, err = bench(*cmd, *args, "--out", out)
+    line = one_line(err)
+    assert code == 2 and head in line, line
+    assert re.search(r"\d+ samples need about [\d.]+ [TP]iB of memory \(1\.5 KiB a sample\), "
+                     r"more than the [\d.]+ [KMGT]iB available", line), line
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("command", ["run", "run --in-process", "record"])
+def test_adc_bits_out_of_range_is_refused_everywhere(command, tmp_path):
+    """adc_bits = 100000 gave OverflowError through the emulator and was accepted in
+    process; the rig emulator FMU takes [0, 64]: one line, exit 2."""
+    rig = _rig_file(tmp_path, adc_bits="100000")
+    scenario = "check" if command == "record" else "position_sine_2hz"
+    code, out, err = bench(*command.split(), scenario, "--rig", rig, "--out", tmp_path / "o")
+    assert code == 2 and one_line(err) == (f"error: {rig}: adc_bits = 100000 must be an integer "
+                                           f"in [1, 64]")
+
+
+def test_a_long_in_process_run_is_computed_in_a_child_with_the_same_numbers(monkeypatch):
+    """Above CHILD_SAMPLES the compiled run goes to a child process (interruptible);
+    the record is the same, bit for bit."""
+    import numpy as np
+
+    from bench.experiment import experiment as E
+    from bench.experiment import isolated
+    calls = []
+    real = isolated.call_in_child
+    monkeypatch.setattr(isolated, "call_in_child", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(isolated, "CHILD_SAMPLES", 10)
+    a = E.run_in_process("position_sine_2hz", duration=0.5)
+    monkeypatch.setattr(isolated, "CHILD_SAMPLES", 10 ** 9)
+    b = E.run_in_process("position_sine_2hz", duration=0.5)
+    assert calls == [1] and np.array_equal(a.data, b.data)
+    with pytest.raises(ZeroDivisionError):          # what the child raises is raised here
+        real(lambda: 1 / 0)
+
+
+# --- one validation of scenario values (in process and FMUs alike) ----------------
+
+BAD_VALUES = [
+    ("freq = nan", "freq = nan is not a finite number"),
+    ("freq = 400.0", "freq = 400.0 Hz: the sine frequency must be in [0, 250] Hz (the Nyquist "
+                     "frequency of 500 Hz sampling)"),
+    ("amp = 1e300", "amp = 1e+300 m: the sine x0 +- amp = [-1e+300, 1e+300] m leaves the stroke "
+                    "[0, 1.22] m"),
+    ("u_amp = 2.0", "command signal |u_off| + |u_amp| + |u_prbs| = 2 leaves the normalised valve "
+                    "range [-1, 1]"),
+]
+
+
+def _scenario(tmp_path, line):
+    sc = tmp_path / "bad.toml"
+    key = line.split(" = ")[0]
+    body = {"freq": "2.0", "amp": "0.005", "u_amp": "0.0"}
+    body[key] = line.split(" = ")[1]
+    sc.write_text('[scenario.bad]\ndescription = "bad"\ntrajectory = "sine"\nx0 = 0.61\n'
+                  + "".join(f"{k} = {v}\n" for k, v in body.items())
+                  + 'controller = "nonlinear"\nduration = 0.2\n')
+    return sc
+
+
+@pytest.mark.parametrize("line, message", BAD_VALUES)
+def test_scenario_values_are_refused_alike_in_process_and_through_the_fmus(line, message,
+                                                                           tmp_path):
+    """freq = nan gave an all-NaN trace with exit 0 in process, amp = 1e300 an overflow;
+    the FMU path refused some.  One validation: the same line from both paths."""
+    sc = _scenario(tmp_path, line)
+    lines = set()
+    for extra in ([], ["--in-process"]):
+        code, out, err = bench("run", "bad", "--scenario-file", sc, *extra, "--no-plot",
+                               "--out", tmp_path / "out")
+        assert code == 2, err
+        lines.add(one_line(err))
+    assert len(lines) == 1, lines
+    (got,) = lines
+    assert got.endswith(message), got
+    assert not (tmp_path / "out").exists()
+
+
+def test_set_overrides_go_through_the_same_validation():
+    from hydroservo.errors import ParameterError, ScenarioError
+
+    from bench.experiment.experiment import experiment
+    with pytest.raises(ScenarioError, match=r"^--set amp: amp = 1e\+300 m: the sine"):
+        experiment("position_sine_2hz", overrides={"amp": 1e300})
+    with pytest.raises(ScenarioError, match=r"^--set Trajectory.freq: freq = -1.0 Hz"):
+        experiment("position_sine_2hz", overrides={"Trajectory.freq": -1.0})
+    with pytest.raises(ParameterError, match=r"^--set kF: kF = -5.0 is outside \[0, 10000\]"):
+        experiment("position_sine_2hz", overrides={"kF": -5.0})
+    with pytest.raises(ScenarioError, match=r"famp = 1000000.0 N, f0 = 0.0 N: the force "
+                                            r"reference \[-1e\+06, 1e\+06\] N leaves what"):
+        experiment("force_sine_2hz", overrides={"famp": 1e6})
+    with pytest.raises(ScenarioError, match=r"move 0: the position reference reaches"):
+        experiment("step_rise_0.15s", overrides={"move_d_0": 5.0})
+
+
+def test_every_shipped_scenario_passes_the_validation():
+    from bench.experiment.experiment import experiment
+    from bench.experiment.scenarios import load_scenarios
+    for name, sc in load_scenarios().items():
+        for c in (["force"] if sc.controller == "force" else ["nonlinear", "p", "pd"]):
+            experiment(name, controller=c)

@@ -45,5 +45,5 @@ def run(args):
         print(f"report:   {res.report}")
     if res.interrupted:
         print(f"interrupted: complete it with --resume --out {res.out}", flush=True)
-        return 130
+        return res.status or 130
     return 0

@@ -33,6 +33,7 @@ from bench.experiment import slots
 from bench.experiment.experiment import CONTROLLER_IO, PLANT_OUTPUTS, Experiment, Record, experiment
 from bench.fmi import contract
 from bench.fmi.unit import FmuUnit, fmu_path
+from bench.progress import check_interrupt
 from bench.schemes import drivers
 from bench.schemes.fmu import FmuController, FmuPlant, FmuSource, fmu_layout
 
@@ -207,9 +208,9 @@ class FmuLoop:
             bus.work[:n, 0] = times
             spent = self._loop_timed(bus, times, Ts, t_s, c_s, p_s)
         elif scheme == "gauss-seidel":
-            drivers.gauss_seidel(bus, t_s, c_s, p_s, times, steps)
+            drivers.gauss_seidel(bus, t_s, c_s, p_s, times, steps, progress=_interruptible)
         elif scheme == "jacobi":
-            drivers.jacobi(bus, t_s, c_s, p_s, times, steps)
+            drivers.jacobi(bus, t_s, c_s, p_s, times, steps, progress=_interruptible)
         else:
             raise ValueError(f"scheme {scheme!r}: expected 'gauss-seidel' or 'jacobi'")
         wall = _time.perf_counter() - t0
@@ -251,6 +252,7 @@ class FmuLoop:
         last = len(times) - 1
         ns = [[0, 0, 0] for _ in times]
         for k, t in enumerate(times):
+            check_interrupt()
             row = base + k * stride
             acc = ns[k]
             a = clock()
@@ -296,6 +298,12 @@ class FmuLoop:
             except Exception:  # pragma: no cover - teardown must not mask the cause
                 pass
         self.units = []
+
+
+def _interruptible(k):
+    """After every sample: raise the SIGINT/SIGTERM received meanwhile, which the FMUs'
+    Python code (called through their C interface) catches and drops."""
+    check_interrupt()
 
 
 def _by_model(exp, d):

@@ -56,6 +56,7 @@ from bench.hil import dcp
 from bench.hil.dcp import Error, PduType, State
 from bench.hil.plant_slave import InputChannel
 from bench.hil.realtime import Pacer, Timing, format_summary, lateness_histogram, quiet_gc
+from bench.progress import check_interrupt
 
 #: Data ids of the two directions.
 DATA_COMMAND, DATA_SENSORS = 1, 2
@@ -556,6 +557,7 @@ class HilMaster:
         ended = None
         with quiet_gc(collect=False):
             for k in range(n):
+                check_interrupt()   # a SIGINT/SIGTERM an FMU's Python code swallowed
                 now, late = pacer.wait(k)
                 deadline = pacer.deadline(k)
                 c_wait_end = deadline + window_ns

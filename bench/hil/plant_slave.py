@@ -88,6 +88,7 @@ from hydroservo.errors import BenchError
 from bench.hil import dcp
 from bench.hil.dcp import Error, PduType, State
 from bench.hil.realtime import Pacer, Timing, format_summary, quiet_gc
+from bench.progress import check_interrupt
 
 __all__ = ["DEFAULT_WINDOW", "DEFAULT_RELEASE", "DEFAULT_MASTER_TIMEOUT", "FmuPlantModel",
            "CorePlantModel", "open_plant_model", "InputChannel", "DcpPlantSlave", "write_reports"]
@@ -1003,6 +1004,7 @@ class DcpPlantSlave:
                 c.channel.last_new_ns = t0
             self.last_rx_ns = t0
             while self.state == State.RUNNING:
+                check_interrupt()   # a SIGINT/SIGTERM an FMU's Python code swallowed
                 now, late = pacer.wait(k)
                 t = k * Ts
                 y = model.outputs()

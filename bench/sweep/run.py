@@ -231,6 +231,7 @@ class SweepResult:
     interrupted: bool
     report: Path | None = None
     figures: list = field(default_factory=list)
+    status: int = 0     #: exit status of an interruption: 130 SIGINT, 143 SIGTERM
 
 
 def _chunks(cases, size):
@@ -243,8 +244,13 @@ def _chunks(cases, size):
 
 
 def _chunk_size(spec, size):
-    """``size`` cut so that one task holds at most MAX_TASK_ROWS record rows."""
-    rows = max(int(round(spec.case_duration(s) * spec.rig["rate"])) + 1 for s in spec.scenarios)
+    """``size`` cut so that one task holds at most MAX_TASK_ROWS record rows (a case
+    larger than the available memory is refused here, before any task starts)."""
+    from bench.experiment.sizes import check_samples
+    longest = max(spec.scenarios, key=spec.case_duration)
+    rows = int(round(spec.case_duration(longest) * spec.rig["rate"])) + 1
+    check_samples(rows, f"sweep {spec.name}: a case of {longest} ({spec.case_duration(longest):g} s "
+                        f"at {spec.rig['rate']:g} Hz)")
     return max(1, min(size, MAX_TASK_ROWS // rows))
 
 
@@ -283,7 +289,7 @@ def run_sweep(spec: Spec | str | Path, out: str | Path, scheduler: str | None = 
         Counts; ``interrupted`` after a KeyboardInterrupt (the finished rows
         stay in results.csv for ``resume``).
     """
-    from bench.progress import Progress
+    from bench.progress import Progress, check_interrupt, interrupt_status
 
     if isinstance(spec, (str, Path)):
         spec = load_spec(spec)
@@ -330,16 +336,20 @@ def run_sweep(spec: Spec | str | Path, out: str | Path, scheduler: str | None = 
     try:
         with Progress(total=len(todo), desc="sweep", unit="case", enabled=progress) as bar:
             for rows in _execute(tasks, scheduler, n_workers, in_process):
+                check_interrupt()
                 writer.write(rows)
                 n_run += len(rows)
                 n_failed += sum(1 for r in rows if r["status"] != "ok")
                 bar.update(len(rows))
                 bar.set_postfix(failed=n_failed)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:   # SIGINT, or SIGTERM (bench.progress.Terminated)
         interrupted = True
+        status = interrupt_status(exc)[1]
     finally:
         writer.close()
     res = SweepResult(out, len(cases), len(kept), n_run, n_failed, interrupted)
+    if interrupted:
+        res.status = status
     if report and not interrupted:
         from bench.sweep.report import write_report
         res.report, res.figures = write_report(out, spec)
@@ -359,15 +369,22 @@ def _execute(tasks, scheduler, n_workers, in_process):
     except ImportError:
         raise SweepError("dask.distributed is not installed: pip install 'dask[distributed]' "
                          "or run with --in-process") from None
-    cluster = None
-    if scheduler:
-        client = Client(scheduler)
-    else:
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
-        client = Client(cluster)
+    import dask
+    with dask.config.set(_cluster_start.METHOD if not scheduler else {}):
+        yield from _execute_dask(tasks, scheduler, n_workers, Client, LocalCluster, as_completed)
+
+
+def _execute_dask(tasks, scheduler, n_workers, Client, LocalCluster, as_completed):
+    cluster = client = None
     futures = []
     try:
+        with _cluster_start(local=not scheduler):
+            if scheduler:
+                client = Client(scheduler)
+            else:
+                cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=logging.CRITICAL)
+                client = Client(cluster)
         futures = client.map(_safe_chunk, tasks, pure=False)
         by_future = dict(zip(futures, tasks))
         for fut in as_completed(futures):
@@ -383,7 +400,74 @@ def _execute(tasks, scheduler, n_workers, in_process):
             if futures:
                 client.cancel(futures)
         finally:
-            client.close()
+            if client is not None:
+                client.close()
             if cluster is not None:
                 cluster.close()
 
+
+class _cluster_start:
+    """Starting a LocalCluster so that SIGINT and SIGTERM act on this process only.
+
+    - The worker processes are forked from multiprocessing's fork server
+      (``distributed.worker.multiprocessing-method = forkserver``, Dask's
+      preload), which is started here with SIGINT ignored: the workers inherit
+      that, so the Ctrl-C of a terminal, which reaches the whole process
+      group, no longer makes each of them print a KeyboardInterrupt
+      traceback; this process reports the interruption once and shuts them
+      down.  A worker killed by a SIGTERM to the group dies silently.
+    - While the cluster starts, SIGINT and SIGTERM are held back and raised
+      once it is up (:class:`bench.progress.deferred_signals`; a cluster cut
+      half-way through its start makes Dask's exit handler fail with a
+      traceback); a start that fails because the workers were killed by that
+      signal is reported as the interruption.
+    """
+
+    METHOD = {"distributed.worker.multiprocessing-method": "forkserver"}
+
+    def __init__(self, local=True):
+        self.local = local
+
+    def __enter__(self):
+        from bench.progress import deferred_signals
+        self.signals = deferred_signals().__enter__()
+        if self.local:
+            try:
+                _start_forkserver_without_sigint()
+            except (ImportError, ValueError, OSError):   # no fork server here: spawn
+                pass
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        from bench.progress import check_interrupt
+        try:
+            self.signals.__exit__(exc_type, exc, tb)
+        finally:
+            if exc_type is not None and not issubclass(exc_type, KeyboardInterrupt):
+                check_interrupt()   # the workers died of the signal: that is the news
+        return False
+
+
+def _start_forkserver_without_sigint():
+    """Dask's fork server (its preload), started while SIGINT is ignored; and
+    multiprocessing's resource tracker before it, told to keep quiet about the
+    semaphores of workers shut down by an interruption (it frees them anyway)."""
+    import multiprocessing.forkserver
+    import multiprocessing.resource_tracker
+    import signal
+    import sys
+
+    import dask
+    from distributed.utils import get_mp_context
+    if dask.config.get("distributed.worker.multiprocessing-method") != "forkserver":
+        raise ValueError("not the fork server")
+    get_mp_context()
+    warnoptions = list(sys.warnoptions)   # the tracker's command line takes them
+    sys.warnoptions.append("ignore:resource_tracker:UserWarning")
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        multiprocessing.resource_tracker.ensure_running()
+        multiprocessing.forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, old)
+        sys.warnoptions[:] = warnoptions
