@@ -78,7 +78,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from hydroservo.controller import N_TABLE
-from hydroservo.errors import BenchError
+from hydroservo.errors import BenchError, TraceError
 
 if TYPE_CHECKING:
     from hydroservo.rig import Rig
@@ -146,7 +146,8 @@ def signals(trace: Any, rig: Rig | None = None, name: str | None = None) -> Sign
         A :class:`bench.traces.Trace`, a mapping of columns, or a closed-loop
         record (``hydroservo.closed_loop.COLUMNS``; rate from ``rig``).
     rig : hydroservo.rig.Rig, optional
-        Needed for the rate of a record.
+        Needed for the rate of a record; a trace's rate (from its time
+        column) must be the rig's, else TraceError.
     name : str, optional
         Label in messages.
 
@@ -177,6 +178,10 @@ def signals(trace: Any, rig: Rig | None = None, name: str | None = None) -> Sign
     sig = Signals(label, *(np.asarray(get(k), dtype=float) for k in ("u", "x", "p1", "p2")), rate)
     if not sig.rate > 0:
         raise IdentificationError(f"{label}: unknown sampling rate")
+    if rig is not None and abs(sig.rate - rig["rate"]) > 1e-6 * rig["rate"]:
+        # the regression's filters and derivatives assume the rig's sampling
+        raise TraceError(f"{label}: column 'time': sampled at {sig.rate:g} Hz but the rig "
+                         f"{rig.source} samples at {rig['rate']:g} Hz")
     return sig
 
 

@@ -487,3 +487,28 @@ def test_every_shipped_scenario_passes_the_validation():
     for name, sc in load_scenarios().items():
         for c in (["force"] if sc.controller == "force" else ["nonlinear", "p", "pd"]):
             experiment(name, controller=c)
+
+
+# --- traces at another rate than the rig's ----------------------------------------
+
+def test_identify_refuses_a_trace_at_another_rate(tmp_path):
+    """On a 1 kHz trace identify exited 0 with c1..c4 off by +100 % and wrote
+    rate = 500.0; diagnose refused it.  Now identify refuses it too, naming the file
+    and the column; with the rig the trace was taken on it identifies."""
+    rig = _rig_file(tmp_path, rate="1000.0")
+    code, out, err = bench("record", "open_loop_sweep", "--rig", rig, "-q", "--out",
+                           tmp_path / "k")
+    assert code == 0, err
+    trace = tmp_path / "k" / "open_loop_sweep.csv"
+    dest = tmp_path / "ident"
+    code, out, err = bench("identify", trace, "--out", dest)
+    nominal = ROOT / "fmu_src" / "hydroservo" / "nominal.toml"
+    assert code == 2 and one_line(err) == (f"error: {trace}: column 'time': sampled at 1000 Hz "
+                                           f"but the rig {nominal} samples at 500 Hz")
+    assert not dest.exists() or not any(dest.iterdir())
+    code, out, err = bench("identify", trace, "--rig", rig, "--out", dest)
+    assert code == 0, err
+    text = (dest / "identified.toml").read_text()
+    assert "rate = 1000.0" in text
+    c1 = float(re.search(r"(?m)^c1 = (\S+)", text).group(1))
+    assert abs(c1 / 3.4e-07 - 1) < 0.01       # the rig's c1, not +100 %
