@@ -13,7 +13,14 @@ system: no EXDEV), then renamed into place with the *commit file* (the trace)
 last, after removing the old set commit-file first.  A set exists if and only
 if its commit file exists; leftovers of a killed write (a staging folder, or
 members without their commit file) are removed the next time a set of that
-name is written.
+name is written.  One writer at a time: an OutputSet holds a lock on its set
+(``flock`` on ``.NAME.lock`` beside it, released by the kernel if the
+process dies) from the moment it is entered -- commands enter it before they
+compute -- to the commit; a second writer of the same set is refused with one
+line naming the holder, instead of mixing its files with the first one's.
+
+:func:`check_dir` probes with a file ``.probe-PID-*.tmp``; probe files of
+processes that are gone (killed while probing) are removed by later checks.
 """
 from __future__ import annotations
 
@@ -21,6 +28,7 @@ import errno
 import os
 import shutil
 import tempfile
+import time as _time
 from pathlib import Path
 
 from hydroservo.errors import BenchError
@@ -53,8 +61,36 @@ def describe_oserror(exc: OSError) -> str:
     return (exc.strerror or str(exc)).lower()
 
 
+#: Seconds after which a probe file whose process cannot be told is a leftover.
+PROBE_STALE_S = 60.0
+
+
+def _clean_probes(d: Path) -> None:
+    """Remove the probe files of processes that are gone (a kill during a probe)."""
+    try:
+        probes = list(d.glob(".probe-*.tmp"))
+    except OSError:
+        return
+    for f in probes:
+        pid = f.name[len(".probe-"):].split("-", 1)[0]
+        if pid.isdigit():
+            if int(pid) == os.getpid() or _alive(int(pid)):
+                continue
+        else:   # a probe name without its process id (older versions)
+            try:
+                if _time.time() - f.stat().st_mtime < PROBE_STALE_S:
+                    continue
+            except OSError:
+                continue
+        try:
+            f.unlink()
+        except OSError:
+            pass
+
+
 def _probe(d: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".probe-", suffix=".tmp")
+    _clean_probes(d)
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=f".probe-{os.getpid()}-", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(b"\0" * PROBE_BYTES)
@@ -153,6 +189,53 @@ class OutputSet:
         self.names = list(names)
         self.stale = [n for n in stale if n not in self.names]
         self.stage: Path | None = None
+        self._lock_fd: int | None = None
+
+    @property
+    def lock_path(self) -> Path:
+        """The lock file of the set (``.COMMIT.lock`` in the destination)."""
+        return self.directory / f".{self.names[-1]}.lock"
+
+    def _lock(self) -> None:
+        """Hold the set's lock, or raise OutputError naming the run that holds it."""
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - not POSIX: no lock
+            return
+        path = self.lock_path
+        while True:
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                raise OutputError(f"{self.directory}: cannot write there "
+                                  f"({describe_oserror(exc)})") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "?"
+                os.close(fd)
+                raise OutputError(f"{self.directory}: {self.names[-1]} and the files that go "
+                                  f"with it are being written by another run (process "
+                                  f"{holder}); wait for it to end, or write elsewhere") from None
+            try:   # the last holder removes the file: a lock on a removed file is no lock
+                same = os.fstat(fd).st_ino == os.stat(path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._lock_fd = fd
+
+    def _unlock(self) -> None:
+        if self._lock_fd is not None:
+            try:
+                self.lock_path.unlink()
+            except OSError:
+                pass
+            os.close(self._lock_fd)
+            self._lock_fd = None
 
     def path(self, name: str) -> Path:
         """Where to write member ``name`` now (inside the staging folder)."""
@@ -180,9 +263,14 @@ class OutputSet:
             shutil.rmtree(d, ignore_errors=True)
 
     def __enter__(self) -> OutputSet:
-        self._clean_leftovers()
-        self.stage = Path(tempfile.mkdtemp(dir=self.directory,
-                                           prefix=f".set-{self.names[-1]}-{os.getpid()}-"))
+        self._lock()
+        try:
+            self._clean_leftovers()
+            self.stage = Path(tempfile.mkdtemp(dir=self.directory,
+                                               prefix=f".set-{self.names[-1]}-{os.getpid()}-"))
+        except BaseException:
+            self._unlock()
+            raise
         return self
 
     def commit(self) -> list[Path]:
@@ -218,6 +306,7 @@ class OutputSet:
         finally:
             if self.stage is not None:
                 shutil.rmtree(self.stage, ignore_errors=True)
+            self._unlock()
 
 
 def _alive(pid: int) -> bool:

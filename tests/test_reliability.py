@@ -512,3 +512,122 @@ def test_identify_refuses_a_trace_at_another_rate(tmp_path):
     assert "rate = 1000.0" in text
     c1 = float(re.search(r"(?m)^c1 = (\S+)", text).group(1))
     assert abs(c1 / 3.4e-07 - 1) < 0.01       # the rig's c1, not +100 %
+
+
+# --- output sets: one writer, a full disk, the probe files -------------------------
+
+def test_a_second_writer_of_a_set_is_refused(tmp_path):
+    """Two `record` runs into one --out could leave check.csv of one and
+    check.effects.json of the other.  The set is locked from before the run to its
+    commit: the second writer gets one line naming the holder; once it is released,
+    the next run writes, and no lock file is left."""
+    from test_faults import check_record
+
+    from bench.outputs import OutputSet
+    names = ["check.effects.json", "check.json", "check.csv"]
+
+    class Abandoned(Exception):
+        pass
+    with pytest.raises(Abandoned), OutputSet(tmp_path, names):
+        code, out, err = bench("record", "check", "--out", tmp_path)
+        assert code == 2 and one_line(err) == (
+            f"error: {tmp_path}: check.csv and the files that go with it are being written "
+            f"by another run (process {os.getpid()}); wait for it to end, or write elsewhere")
+        assert not (tmp_path / "check.csv").exists()
+        raise Abandoned   # this writer gives up: nothing of its set appears
+    code, out, err = bench("record", "check", "--out", tmp_path)
+    assert code == 0, err
+    assert check_record(tmp_path) is None
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names)
+
+
+def test_the_lock_of_a_killed_writer_is_free(tmp_path):
+    """flock: a holder killed with SIGKILL holds nothing; the next writer takes the set
+    and removes the lock file."""
+    holder = subprocess.Popen([sys.executable, "-c",
+                               "import sys, time\nfrom bench.outputs import OutputSet\n"
+                               f"with OutputSet({str(tmp_path)!r}, ['check.json', 'check.csv']):\n"
+                               "    print('held', flush=True)\n    time.sleep(60)\n"],
+                              cwd=ROOT, env=_env(), stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    assert (tmp_path / ".check.csv.lock").exists()
+    holder.kill()
+    holder.wait()
+    code, out, err = bench("record", "check", "--out", tmp_path)
+    assert code == 0, err
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_concurrent_records_never_mix_their_sets(tmp_path):
+    """Two records of the same set started together, three times: each time the set
+    is one run's (the sidecar and effects carry the CSV's SHA-256), the other run
+    having been refused with the one line, or having written after it."""
+    from test_faults import check_record
+    for k in range(3):
+        procs = [_start("record", "check", "--seed", str(10 * k + i), "--effects", "leakage",
+                        "--out", tmp_path) for i in range(2)]
+        results = [p.communicate(timeout=300) + (p.returncode,) for p in procs]
+        codes = sorted(r[2] for r in results)
+        assert codes in ([0, 0], [0, 2]), results
+        for out, err, code in results:
+            if code == 2:
+                assert "are being written by another run (process" in one_line(err)
+        assert check_record(tmp_path) is None
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_a_full_disk_while_run_writes_its_figure(tmp_path, monkeypatch, capsys):
+    """`run --out` on a nearly full disk left the CSV and JSON without the PNG, and said
+    only `error: no space left on device`.  The figure belongs to the set: one line
+    naming the destination, and the previous set stays whole."""
+    import errno
+
+    import matplotlib.figure
+    from test_faults import sha256
+
+    from bench.cli import main
+    assert main(["run", "position_sine_2hz", "--in-process", "--duration", "0.5",
+                 "--out", str(tmp_path)]) == 0
+    before = {p.name: sha256(p) for p in tmp_path.iterdir()}
+    assert set(before) == {"position_sine_2hz.csv", "position_sine_2hz.json",
+                           "position_sine_2hz.png"}
+    capsys.readouterr()
+
+    def full(self, *a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", full)
+    assert main(["run", "position_sine_2hz", "--in-process", "--duration", "0.6",
+                 "--out", str(tmp_path)]) == 2
+    line = one_line(capsys.readouterr().err)
+    assert line == (f"error: {tmp_path}: cannot write position_sine_2hz.csv and the files "
+                    f"that go with it (no space left on device); nothing was written")
+    assert {p.name: sha256(p) for p in tmp_path.iterdir()} == before
+
+
+def test_a_full_tmpfs_while_run_writes(tmp_path):
+    """The same on a real full disk (a 350 KiB tmpfs: the CSV fits, the figure not)."""
+    from test_faults import tmpfs, visible
+    with tmpfs(tmp_path / "full", "350k") as mnt:
+        code, out, err = bench("run", "position_sine_2hz", "--in-process", "--out", mnt)
+        line = one_line(err)
+        assert code == 2 and str(mnt) in line and "no space left on device" in line, err
+        assert visible(mnt) == set() and list(mnt.iterdir()) == []
+
+
+def test_probe_files_of_killed_runs_are_removed(tmp_path):
+    """A kill while check_dir probes the destination left .probe-*.tmp for ever.  Probe
+    files now carry the process id: those of processes that are gone (and nameless old
+    ones older than a minute) are removed by the next check; a live one is kept."""
+    from bench.outputs import PROBE_STALE_S, check_dir
+    dead = tmp_path / ".probe-999999999-abcd.tmp"
+    old = tmp_path / ".probe-k3j2h1.tmp"
+    young = tmp_path / ".probe-y0ung1.tmp"
+    live = tmp_path / ".probe-1-efgh.tmp"          # pid 1 is alive
+    for f in (dead, old, young, live):
+        f.write_bytes(b"\0" * 1024)
+    os.utime(old, (time.time() - 2 * PROBE_STALE_S,) * 2)
+    check_dir(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([young.name, live.name])
+    code, out, err = bench("record", "check", "--out", tmp_path / "sub")
+    assert code == 0 and not [p for p in (tmp_path / "sub").iterdir()
+                              if p.name.startswith(".")]

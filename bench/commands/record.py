@@ -5,7 +5,9 @@ Writes one output set into the ``--out`` directory (default ``out/``):
 sidecar) and ``SCENARIO.effects.json`` (the withheld effect settings).  The
 three appear together or not at all (:class:`bench.outputs.OutputSet`: the
 CSV is renamed into place last), and the sidecar and the effects file both
-carry ``trace_sha256``, the SHA-256 of the CSV they belong to.  ``--out
+carry ``trace_sha256``, the SHA-256 of the CSV they belong to.  The set is
+locked from before the run to its commit: a second ``record`` into the same
+set is refused with one line instead of mixing its files with the first's.  ``--out
 NAME.csv`` (the older form) names the trace file itself.
 """
 import json
@@ -92,12 +94,11 @@ def run(args):
     sensors = Sensors(noise_x=0.0, noise_p=0.0, adc_bits=0) if args.ideal_sensors else Sensors.for_rig(rig)
     emu = RigEmulator(rig, effects, sensors, seed=args.seed, jitter=args.jitter)
     note(f"record: {scenario.name}, {scenario.duration:g} s on the emulated rig", level=1)
-    if n_samples > CHILD_SAMPLES:   # a long compiled run: in a child, so Ctrl-C stops it
-        rec = call_in_child(emu.run, scenario, args.controller, args.friction)
-    else:
-        rec = emu.run(scenario, args.controller, args.friction)
-
-    with OutputSet(directory, names) as out:
+    with OutputSet(directory, names) as out:   # locked from here: a second writer is refused
+        if n_samples > CHILD_SAMPLES:   # a long compiled run: in a child, so Ctrl-C stops it
+            rec = call_in_child(emu.run, scenario, args.controller, args.friction)
+        else:
+            rec = emu.run(scenario, args.controller, args.friction)
         trace = out.path(trace_name)
         write_record(trace, rec, rig, scenario, controller=args.controller or scenario.controller)
         digest = file_sha256(trace)
