@@ -185,6 +185,7 @@ class OutputSet:
     """
 
     def __init__(self, directory: str | Path, names: list[str], stale: tuple = ()) -> None:
+        self._made = _missing_parts(Path(directory))   # removed again if nothing is written
         self.directory = check_dir(directory)
         self.names = list(names)
         self.stale = [n for n in stale if n not in self.names]
@@ -307,6 +308,21 @@ class OutputSet:
             if self.stage is not None:
                 shutil.rmtree(self.stage, ignore_errors=True)
             self._unlock()
+            if exc_type is not None:
+                for d in self._made:   # the folders made for a set that was not written
+                    try:
+                        d.rmdir()
+                    except OSError:
+                        break
+
+
+def _missing_parts(path: Path) -> list[Path]:
+    """The folders of ``path`` that do not exist yet, deepest first."""
+    out = []
+    while not path.exists() and path != path.parent:
+        out.append(path)
+        path = path.parent
+    return out
 
 
 def _alive(pid: int) -> bool:

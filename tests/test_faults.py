@@ -324,13 +324,19 @@ def campaign(name: str, tries: int, base: Path, seed: int = SEED) -> dict:
         else:
             counts["lost"] += 1
             problems.append(f"try {k} ({how}): {problem}")
-        if t.recover is not None and k == tries - 1:
-            code, _, err = run_bench(*t.recover(inputs, t.dest(work)))
-            if code != 0 or t.check(t.dest(work)) is not None:
-                problems.append(f"recovery run failed: {err.strip()[-300:]}")
-            leftovers = [p.name for p in t.dest(work).iterdir() if p.name.startswith(".")]
-            if leftovers:
-                problems.append(f"leftovers after the recovery run: {leftovers}")
+    # a later run (the recovery run of a resumable command, else the command again) must
+    # complete the set and leave nothing of the killed ones: no staging folder, no lock,
+    # no probe file (.probe-PID-*.tmp of a kill during check_dir), no temporary folder
+    if name in ("diagnose", "paper", "sweep") and t.recover is None:
+        shutil.rmtree(t.dest(work), ignore_errors=True)
+    again = t.recover(inputs, t.dest(work)) if t.recover is not None else t.argv(inputs, t.dest(work))
+    code, _, err = run_bench(*again)
+    if code != 0 or t.check(t.dest(work)) is not None:
+        problems.append(f"the run after the kills failed: {err.strip()[-300:]}")
+    leftovers = [p.name for d in (t.dest(work), t.dest(work).parent) if d.is_dir()
+                 for p in d.iterdir() if p.name.startswith(".")]
+    if leftovers:
+        problems.append(f"leftovers after the run that followed the kills: {leftovers}")
     counts["problems"] = problems
     return counts
 

@@ -631,3 +631,18 @@ def test_probe_files_of_killed_runs_are_removed(tmp_path):
     code, out, err = bench("record", "check", "--out", tmp_path / "sub")
     assert code == 0 and not [p for p in (tmp_path / "sub").iterdir()
                               if p.name.startswith(".")]
+
+
+def test_the_paper_report_folders_of_killed_runs_are_removed(tmp_path):
+    """`paper` writes its report in a sibling folder and renames it into place; a kill
+    left `.paper.*.tmp` beside --out for ever (tools/fault_injection.py saw three in 20
+    tries).  The folders carry the process id; a later run removes those of runs that
+    are gone, and keeps one of a live run."""
+    from bench.apps.paper.run import _output_set
+    for name in (".paper.k2j3h4.tmp", ".paper.999999999-abcd.tmp", ".paper.999999999-x.old",
+                 ".paper.1-efgh.tmp"):
+        (tmp_path / name).mkdir()
+    with _output_set(tmp_path / "paper") as tmp:
+        assert tmp.name.startswith(f".paper.{os.getpid()}-") and tmp.suffix == ".tmp"
+        (tmp / "index.html").write_text("report")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".paper.1-efgh.tmp", "paper"]

@@ -14,7 +14,9 @@ bench's safety rules:
   master's STC_register is refused (RSP_nack
   PROTOCOL_ERROR_PDU_NOT_ALLOWED_IN_THIS_STATE: the slave is busy) and its
   INF_state answered; anything else from another sender is dropped,
-  counted and logged with the sender's address.
+  counted and logged with the sender's address.  The master's datagrams
+  arrive in a kernel queue of their own (:meth:`bench.hil.dcp.Link.attach`),
+  so no other sender can push them out of a full socket buffer.
 - **Any layout the master configures** (CFG_input / CFG_output, any data
   ids and positions, any source type DCPLib's ``castAllowed`` converts),
   with the scopes of CFG_scope: the initialization-scope outputs are sent by

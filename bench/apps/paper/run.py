@@ -209,9 +209,12 @@ def _write_outputs(res, out, say, t_start, c_start):
 @contextlib.contextmanager
 def _output_set(out):
     """Write the report into a fresh sibling folder and put it in place as one set:
-    a killed run leaves the previous report (or none), never half of one."""
+    a killed run leaves the previous report (or none), never half of one.  The
+    sibling folders carry the process id; those of runs that are gone are removed."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    _remove_siblings_of_dead_runs(out)
+    prefix = f".{out.name}.{os.getpid()}-"
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=".tmp", dir=out.parent))
     mask = os.umask(0)
     os.umask(mask)
     os.chmod(tmp, 0o777 & ~mask)       # mkdtemp makes it 0700; the report is an ordinary folder
@@ -219,7 +222,7 @@ def _output_set(out):
         yield tmp
         old = None
         if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
+            old = Path(tempfile.mkdtemp(prefix=prefix, suffix=".old", dir=out.parent))
             old.rmdir()
             out.rename(old)
         tmp.rename(out)
@@ -228,6 +231,25 @@ def _output_set(out):
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _remove_siblings_of_dead_runs(out):
+    """The ``.OUT.PID-*.tmp`` / ``.old`` folders of killed runs (pid gone, or no pid)."""
+    for d in out.parent.glob(f".{out.name}.*"):
+        if not (d.is_dir() and d.suffix in (".tmp", ".old")):
+            continue
+        pid = d.name[len(out.name) + 2:].split("-", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid():
+            try:
+                os.kill(int(pid), 0)
+                continue             # a run that is still writing
+            except ProcessLookupError:
+                pass
+            except PermissionError:
+                continue
+        elif pid.isdigit():
+            continue
+        shutil.rmtree(d, ignore_errors=True)
 
 
 def _summary(m, force=False):
