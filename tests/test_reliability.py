@@ -356,21 +356,21 @@ def _rig_file(tmp_path, **values):
     return path
 
 
-@pytest.mark.parametrize("case", ["--duration", "scenario file", "rig rate"])
-@pytest.mark.parametrize("command", ["run", "run --in-process", "record", "hil"])
+@pytest.mark.parametrize("case, command", [
+    (case, command) for case in ("--duration", "scenario file", "rig rate")
+    for command in ("run", "run --in-process", "record", "hil")
+    # record has no --duration; record and hil take the shipped scenarios only
+    if not (command == "record" and case != "rig rate") and
+    not (command == "hil" and case == "scenario file")])
 def test_absurd_sizes_are_one_line_before_any_allocation(case, command, tmp_path):
     """`run --duration 1e9` (and a scenario file's duration = 1e9, a rig's rate = 1e9)
     failed with `Unable to allocate 61.8 TiB`; now one line: the samples, the memory
     they need and the limit, exit 2, nothing written."""
     out = tmp_path / "out"
     if case == "--duration":
-        if command == "record":
-            pytest.skip("record has no --duration")
         args = ["position_sine_2hz", "--duration", "1e9"]
         head = "--duration 1e+09 s at 500 Hz"
     elif case == "scenario file":
-        if command in ("record", "hil"):
-            pytest.skip("record and hil take the shipped scenarios")
         sc = tmp_path / "long.toml"
         sc.write_text('[scenario.long]\ndescription = "long"\ntrajectory = "sine"\nx0 = 0.61\n'
                       'amp = 0.005\nfreq = 2.0\ncontroller = "nonlinear"\nduration = 1e9\n')
